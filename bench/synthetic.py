@@ -1,0 +1,28 @@
+"""A synthetic stand-in for the docking dataset, for benchmarks that run before `collect` has.
+
+States are drawn in the ranges the docking agent sees (raw units); actions come from a fixed
+random tanh network of the agent's shape (9-400-400-5, smaller here), so the targets are smooth,
+nonlinear and bounded in [-1, 1] like the agent's normalized actions.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dockxai import ACTION_COLUMNS, STATE_COLUMNS
+
+STATE_LOW = np.array([-400.0, -400.0, 0.0, -1.0, -0.4, -0.02, 0.0, -np.pi, -np.pi / 2])
+STATE_HIGH = np.array([400.0, 400.0, 0.0, 2.0, 0.4, 0.02, 250.0, np.pi, np.pi / 2])
+
+
+def docking_like(n_rows: int, *, seed: int = 0, hidden: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """(X, Y): X (n_rows, 9) raw states in STATE_COLUMNS order, Y (n_rows, 5) actions in [-1, 1]."""
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(STATE_LOW, STATE_HIGH, size=(n_rows, len(STATE_COLUMNS)))
+    scale = np.where(STATE_HIGH > STATE_LOW, (STATE_HIGH - STATE_LOW) / 2, 1.0)
+    Z = (X - (STATE_HIGH + STATE_LOW) / 2) / scale
+    net = np.random.default_rng(12345)  # the same "agent" whatever the sample seed
+    W1 = net.normal(0, 1.2 / np.sqrt(Z.shape[1]), (Z.shape[1], hidden))
+    W2 = net.normal(0, 1.5 / np.sqrt(hidden), (hidden, len(ACTION_COLUMNS)))
+    Y = np.tanh(np.tanh(Z @ W1 + net.normal(0, 0.3, hidden)) @ W2)
+    return X, Y

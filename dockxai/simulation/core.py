@@ -1,0 +1,142 @@
+"""The batched docking simulator: one physics core for every face (gymnasium, PPO, rollouts).
+
+State per vessel: pose eta = (x, y, psi) in the harbour frame (m, m, rad; x north, y east, psi
+from north towards east), body velocities nu = (u, v, r) (m/s, m/s, rad/s), the target pose
+`berth` (x, y, psi) and the previous normalized action. Time advances 1 s per step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dockxai.simulation.harbour import Harbour, observe
+from dockxai.simulation.vessel import euler_step, generalized_forces, physical_actions, wrap_angle
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Reward terms per step; the defaults are the original agent's."""
+
+    berth_weight: float = 2.5
+    """Peak of the Gaussian reward for nearness to the berth."""
+    berth_sigma: float = 10.0
+    """Width of that Gaussian (m)."""
+    heading_weight: float = 2.5
+    """Peak of the Gaussian reward for heading alignment, paid only near the berth."""
+    heading_sigma: float = 0.1745
+    """Width of the heading Gaussian (rad)."""
+    heading_radius: float = 8.0
+    """Distance to the berth within which the heading term is paid (m)."""
+    obstacle_weight: float = 2.0
+    """Peak of the Gaussian penalty for closeness to the shore (sigma 1 m of d_obs)."""
+    action_change_weight: float = 0.5
+    """Penalty per unit of summed absolute change of the normalized action."""
+    collision_penalty: float = 600.0
+    """Paid once when the hull touches land; the episode then ends."""
+    progress_weight: float = 0.0
+    """Reward per metre of approach to the berth in one step (0 in the original)."""
+
+
+@dataclass(frozen=True)
+class DockingCriterion:
+    """When an episode counts as docked: judged on its final state, with no collision."""
+
+    distance: float = 5.0
+    """Greatest distance to the berth (m)."""
+    heading: float = np.deg2rad(5.0)
+    """Greatest |psi_tilde| (rad)."""
+    speed: float = 0.1
+    """Greatest speed over ground sqrt(u^2 + v^2) (m/s)."""
+
+    def holds(self, eta: np.ndarray, nu: np.ndarray, berth: np.ndarray) -> np.ndarray:
+        """True where the vessels lie docked, (N,) bool."""
+        distance = np.hypot(eta[:, 0] - berth[:, 0], eta[:, 1] - berth[:, 1])
+        heading = np.abs(wrap_angle(eta[:, 2] - berth[:, 2]))
+        speed = np.hypot(nu[:, 0], nu[:, 1])
+        return (distance < self.distance) & (heading < self.heading) & (speed < self.speed)
+
+
+def check_actions(actions: np.ndarray, n_vessels: int) -> np.ndarray:
+    """Validate normalized actions of shape (n_vessels, 5); values outside [-1, 1] are clipped."""
+    actions = np.asarray(actions, dtype=float)
+    if actions.shape != (n_vessels, 5):
+        raise ValueError(f"actions must have shape ({n_vessels}, 5), got {actions.shape}")
+    if not np.all(np.isfinite(actions)):
+        raise ValueError("actions contain NaN or inf")
+    return np.clip(actions, -1.0, 1.0)
+
+
+@dataclass
+class StepResult:
+    """What one step of N vessels returns."""
+
+    observation: np.ndarray
+    """The nine states after the step, (N, 9)."""
+    reward: np.ndarray
+    """Reward of the step, (N,)."""
+    collided: np.ndarray
+    """True where the hull touched land in this step, (N,) bool: the episode ends there."""
+
+
+@dataclass
+class DockingCore:
+    """N vessels in one harbour, stepped together with forward Euler at 1 s.
+
+    Normalized actions outside [-1, 1] are clipped before they are scaled.
+    """
+
+    n_vessels: int
+    harbour: Harbour = field(default_factory=Harbour)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+
+    def __post_init__(self) -> None:
+        n = self.n_vessels
+        self.eta = np.zeros((n, 3))
+        self.nu = np.zeros((n, 3))
+        self.berth = np.zeros((n, 3))
+        self.previous_action = np.zeros((n, 5))
+        self.on_land = np.zeros(n, dtype=bool)
+
+    def reset(self, which: np.ndarray, eta: np.ndarray, nu: np.ndarray, berth: np.ndarray) -> None:
+        """Place the vessels selected by `which` (indices or mask) at eta, nu with their berths."""
+        self.eta[which] = eta
+        self.nu[which] = nu
+        self.berth[which] = berth
+        self.previous_action[which] = 0.0
+        self.on_land[which] = self.harbour.on_land(np.atleast_2d(self.eta[which]))
+
+    def observe(self, which: np.ndarray | None = None) -> np.ndarray:
+        """The nine states of the vessels selected by `which` (indices; default all), (n, 9)."""
+        if which is None:
+            return observe(self.harbour, self.eta, self.nu, self.berth, self.on_land)
+        return observe(self.harbour, self.eta[which], self.nu[which], self.berth[which], self.on_land[which])
+
+    def distance_to_berth(self) -> np.ndarray:
+        """Distance from the hull centre to the berth (m), (N,)."""
+        return np.hypot(self.eta[:, 0] - self.berth[:, 0], self.eta[:, 1] - self.berth[:, 1])
+
+    def step(self, actions: np.ndarray) -> StepResult:
+        """Advance every vessel by 1 s holding normalized actions (N, 5)."""
+        actions = check_actions(actions, self.n_vessels)
+        distance_before = self.distance_to_berth()
+        tau = generalized_forces(physical_actions(actions))
+        self.eta, self.nu = euler_step(self.eta, self.nu, tau)
+        self.on_land = self.harbour.on_land(self.eta)
+        observation = self.observe()
+        reward = self._reward(observation, actions, distance_before)
+        self.previous_action = actions
+        return StepResult(observation, reward, self.on_land.copy())
+
+    def _reward(self, observation: np.ndarray, actions: np.ndarray, distance_before: np.ndarray) -> np.ndarray:
+        config = self.reward
+        distance = self.distance_to_berth()
+        psi_tilde, d_obs = observation[:, 8], observation[:, 6]
+        reward = config.berth_weight * np.exp(-(distance**2) / (2 * config.berth_sigma**2))
+        heading = config.heading_weight * np.exp(-(psi_tilde**2) / (2 * config.heading_sigma**2))
+        reward += np.where(distance < config.heading_radius, heading, 0.0)
+        reward -= config.obstacle_weight * np.exp(-(d_obs**2) / 2)
+        reward -= config.action_change_weight * np.abs(actions - self.previous_action).sum(axis=1)
+        reward += config.progress_weight * (distance_before - distance)
+        return np.where(self.on_land, reward - config.collision_penalty, reward)

@@ -1,0 +1,145 @@
+"""Files between stages: Parquet tables and JSON documents, written atomically with provenance.
+
+Every table carries, in its Parquet metadata under the key `dockxai`, a JSON provenance record:
+stage, parameters, seed, dockxai version, creation time and the SHA-256 of each input file.
+Reading checks the columns and dtypes a stage needs, and names the file and the fix on failure.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import tempfile
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from dockxai import __version__
+from dockxai.errors import DockxaiError
+
+PROVENANCE_KEY = b"dockxai"
+
+
+def file_hash(path: str | os.PathLike) -> str:
+    """SHA-256 of a file's bytes, hex."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def provenance(
+    stage: str,
+    *,
+    parameters: Mapping[str, Any] | None = None,
+    seed: int | None = None,
+    inputs: Sequence[str | os.PathLike] = (),
+) -> dict[str, Any]:
+    """The record of what made a file: stage, parameters, seed, version, time, input hashes."""
+    return {
+        "stage": stage,
+        "parameters": dict(parameters or {}),
+        "seed": seed,
+        "dockxai_version": __version__,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "inputs": {str(Path(p).name): file_hash(p) for p in inputs},
+    }
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary path beside `path`; rename it onto `path` only if the block succeeds."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
+    os.close(handle)
+    temporary_path = Path(temporary)
+    try:
+        yield temporary_path
+        os.replace(temporary_path, target)
+    finally:
+        temporary_path.unlink(missing_ok=True)
+
+
+def write_table(frame: pd.DataFrame, path: str | os.PathLike, record: Mapping[str, Any]) -> Path:
+    """Write `frame` to Parquet at `path` atomically, with `record` (see `provenance`) attached."""
+    table = pa.Table.from_pandas(frame, preserve_index=False)
+    metadata = dict(table.schema.metadata or {})
+    metadata[PROVENANCE_KEY] = json.dumps(record, default=_json_default).encode()
+    table = table.replace_schema_metadata(metadata)
+    with atomic_path(path) as temporary:
+        pq.write_table(table, temporary)
+    return Path(path)
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"cannot record {type(value).__name__} in provenance")
+
+
+def read_provenance(path: str | os.PathLike) -> dict[str, Any]:
+    """The provenance record of a table written by `write_table`."""
+    path = Path(path)
+    try:
+        metadata = pq.read_schema(path).metadata or {}
+    except FileNotFoundError:
+        raise DockxaiError(f"{path}: file not found") from None
+    except (pa.ArrowInvalid, OSError) as error:
+        raise DockxaiError(f"{path}: not a readable Parquet file ({error}); delete it and rerun the stage that makes it") from None
+    if PROVENANCE_KEY not in metadata:
+        raise DockxaiError(f"{path}: no dockxai provenance; it was not written by dockxai")
+    return json.loads(metadata[PROVENANCE_KEY])
+
+
+_KINDS = {"float": "f", "int": "iu", "bool": "b", "str": "OSU"}
+
+
+def read_table(
+    path: str | os.PathLike,
+    schema: Mapping[str, str] | None = None,
+    *,
+    made_by: str = "the stage that writes it",
+) -> pd.DataFrame:
+    """Read a Parquet table and check that it has the columns of `schema` (name -> kind).
+
+    Kinds are "float", "int", "bool" and "str". A missing file, an unreadable file, a missing
+    column or a column of the wrong kind raises DockxaiError naming the file and `made_by`, the
+    command that makes the file.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise DockxaiError(f"{path}: file not found; run `{made_by}` first")
+    try:
+        frame = pq.read_table(path).to_pandas()
+    except (pa.ArrowInvalid, OSError) as error:
+        raise DockxaiError(f"{path}: not a readable Parquet file ({error}); rerun `{made_by}`") from None
+    for column, kind in (schema or {}).items():
+        if column not in frame.columns:
+            raise DockxaiError(f"{path}: missing column '{column}'; rerun `{made_by}`")
+        dtype = frame[column].dtype
+        if kind == "str" and (pd.api.types.is_string_dtype(dtype) or dtype == object):
+            continue
+        if dtype.kind not in _KINDS[kind]:
+            raise DockxaiError(f"{path}: column '{column}' is {dtype}, expected {kind}; rerun `{made_by}`")
+    return frame
+
+
+def write_json(document: Mapping[str, Any], path: str | os.PathLike) -> Path:
+    """Write a JSON document atomically (sorted keys, 1-space indent)."""
+    with atomic_path(path) as temporary:
+        temporary.write_text(json.dumps(document, indent=1, sort_keys=True, default=_json_default) + "\n")
+    return Path(path)
