@@ -123,8 +123,9 @@ class DockingCore:
         distance_before = self.distance_to_berth()
         tau = generalized_forces(physical_actions(actions))
         self.eta, self.nu = euler_step(self.eta, self.nu, tau)
-        self.on_land = self.harbour.on_land(self.eta)
-        observation = self.observe()
+        corners = self.harbour.hull_corners(self.eta)
+        self.on_land = self.harbour.on_land(self.eta, corners)
+        observation = observe(self.harbour, self.eta, self.nu, self.berth, self.on_land, corners)
         reward = self._reward(observation, actions, distance_before)
         self.previous_action = actions
         return StepResult(observation, reward, self.on_land.copy())

@@ -17,12 +17,13 @@ from dockxai.simulation.core import DockingCore, DockingCriterion, RewardConfig
 from dockxai.simulation.harbour import BERTH, Harbour
 from dockxai.simulation.phases import StartRegion, start_region
 
-OBSERVATION_LOW = np.array([-np.inf, -np.inf, 0.0, -np.inf, -np.inf, -np.inf, -np.inf, -np.pi, -np.pi], dtype=np.float32)
-OBSERVATION_HIGH = np.array([np.inf, np.inf, 1.0, np.inf, np.inf, np.inf, np.inf, np.pi, np.pi], dtype=np.float32)
+# Bounds wide enough for any pose in a harbour a few km across and any speed the thrusters reach.
+OBSERVATION_LOW = np.array([-5e3, -5e3, 0.0, -20.0, -20.0, -2.0, -200.0, -np.pi, -np.pi], dtype=np.float32)
+OBSERVATION_HIGH = np.array([5e3, 5e3, 1.0, 20.0, 20.0, 2.0, 5e3, np.pi, np.pi], dtype=np.float32)
 
 
 def observation_space() -> spaces.Box:
-    """The nine states; angles in [-pi, pi], l in {0, 1}, the rest unbounded."""
+    """The nine states (m, m, 0/1, m/s, m/s, rad/s, m, rad, rad)."""
     return spaces.Box(OBSERVATION_LOW, OBSERVATION_HIGH, dtype=np.float32)
 
 

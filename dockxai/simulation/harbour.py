@@ -65,15 +65,15 @@ class Harbour:
         y = eta[:, 1:2] + sin_psi * bx + cos_psi * by
         return np.stack([x, y], axis=-1)
 
-    def on_land(self, eta: np.ndarray) -> np.ndarray:
+    def on_land(self, eta: np.ndarray, corners: np.ndarray | None = None) -> np.ndarray:
         """True where any hull corner lies outside the water (or on its edge), (N,) bool.
 
         Water and hull are both convex, so no hull edge can cross the shore while every corner
-        is inside: testing the corners is exact.
+        is inside: testing the corners is exact. `corners` may pass `hull_corners(eta)` along.
         """
-        corners = self.hull_corners(eta)
+        corners = self.hull_corners(eta) if corners is None else corners
         outside = corners @ self._water_normal.T >= self._water_offset  # (N, n_hull, n_edges)
-        return outside.any(axis=(1, 2))
+        return outside.reshape(len(corners), -1).any(axis=1)
 
     def hull_reach(self, bearing: np.ndarray) -> np.ndarray:
         """Distance from the hull centre to its boundary along a body-frame bearing (m)."""
@@ -83,15 +83,15 @@ class Harbour:
             reach = np.where(along > 1e-12, self._hull_offset / np.where(along > 1e-12, along, 1.0), np.inf)
         return reach.min(axis=-1)
 
-    def nearest_obstacle(self, eta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def nearest_obstacle(self, eta: np.ndarray, corners: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(d_obs, psi_tilde_obs) for poses eta (N, 3).
 
         For each shore edge, q is the point of the edge nearest to any hull corner; its bearing
         from the centre in the body frame is beta = ssa(atan2(q - p) - psi) and its clearance is
         |q - p| minus the hull's reach along beta. d_obs is the least clearance over the edges
-        (m) and psi_tilde_obs its bearing (rad).
+        (m) and psi_tilde_obs its bearing (rad). `corners` may pass `hull_corners(eta)` along.
         """
-        corners = self.hull_corners(eta)  # (N, H, 2)
+        corners = self.hull_corners(eta) if corners is None else corners  # (N, H, 2)
         relative = corners[:, :, None, :] - self._edge_start  # (N, H, E, 2)
         edge = self._edge_vector
         fraction = np.clip((relative * edge).sum(-1) / (edge * edge).sum(-1), 0.0, 1.0)
@@ -114,30 +114,24 @@ class Harbour:
 
 
 def observe(
-    harbour: Harbour, eta: np.ndarray, nu: np.ndarray, berth: np.ndarray, on_land: np.ndarray
+    harbour: Harbour, eta: np.ndarray, nu: np.ndarray, berth: np.ndarray, on_land: np.ndarray,
+    corners: np.ndarray | None = None,
 ) -> np.ndarray:
     """The nine states `x_tilde, y_tilde, l, u, v, r, d_obs, psi_tilde_obs, psi_tilde`, (N, 9).
 
     `berth` is (N, 3) or (3,): the target pose. `[x_tilde, y_tilde] = R(psi)^T (p_berth - p)` (m,
     body frame); `l` is 1.0 where the hull touches land; u, v (m/s), r (rad/s) are the body
     velocities; d_obs (m) and psi_tilde_obs (rad) as `Harbour.nearest_obstacle`;
-    `psi_tilde = ssa(psi - psi_berth)` (rad).
+    `psi_tilde = ssa(psi - psi_berth)` (rad). `corners` may pass `hull_corners(eta)` along.
     """
     berth = np.broadcast_to(berth, eta.shape)
     cos_psi, sin_psi = np.cos(eta[:, 2]), np.sin(eta[:, 2])
     dx, dy = berth[:, 0] - eta[:, 0], berth[:, 1] - eta[:, 1]
-    d_obs, psi_tilde_obs = harbour.nearest_obstacle(eta)
-    return np.stack(
-        [
-            cos_psi * dx + sin_psi * dy,
-            -sin_psi * dx + cos_psi * dy,
-            on_land.astype(float),
-            nu[:, 0],
-            nu[:, 1],
-            nu[:, 2],
-            d_obs,
-            psi_tilde_obs,
-            wrap_angle(eta[:, 2] - berth[:, 2]),
-        ],
-        axis=1,
-    )
+    states = np.empty((len(eta), 9))
+    states[:, 0] = cos_psi * dx + sin_psi * dy
+    states[:, 1] = cos_psi * dy - sin_psi * dx
+    states[:, 2] = on_land
+    states[:, 3:6] = nu
+    states[:, 6], states[:, 7] = harbour.nearest_obstacle(eta, corners)
+    states[:, 8] = wrap_angle(eta[:, 2] - berth[:, 2])
+    return states

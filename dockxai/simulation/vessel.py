@@ -58,16 +58,17 @@ def normalized_actions(physical: np.ndarray) -> np.ndarray:
 
 
 def generalized_forces(physical: np.ndarray) -> np.ndarray:
-    """Thruster forces tau = (X, Y, N) in the body frame (N, N, N m) from (..., 5) physical actions."""
-    thrust = physical[..., :3] * 1000.0  # kN to N
-    angle_1, angle_2 = physical[..., 3], physical[..., 4]
-    fx = np.stack([thrust[..., 0] * np.cos(angle_1), thrust[..., 1] * np.cos(angle_2)], axis=-1)
-    fy = np.stack([thrust[..., 0] * np.sin(angle_1), thrust[..., 1] * np.sin(angle_2)], axis=-1)
-    tunnel = thrust[..., 2] * np.sin(TUNNEL_ANGLE)  # cos(pi/2) force along x is zero by design
-    surge = fx.sum(axis=-1)
-    sway = fy.sum(axis=-1) + tunnel
-    yaw = (THRUSTER_X[:2] * fy - THRUSTER_Y[:2] * fx).sum(axis=-1) + THRUSTER_X[2] * tunnel
-    return np.stack([surge, sway, yaw], axis=-1)
+    """Thruster forces tau = (X, Y, N) in the body frame (N, N, N m) from (N, 5) physical actions."""
+    thrust = physical[:, :3] * 1000.0  # kN to N
+    cos_angle, sin_angle = np.cos(physical[:, 3:5]), np.sin(physical[:, 3:5])
+    fx = thrust[:, :2] * cos_angle
+    fy = thrust[:, :2] * sin_angle
+    tunnel = thrust[:, 2] * np.sin(TUNNEL_ANGLE)  # an azimuth fixed at pi/2 pushes only sideways
+    tau = np.empty((len(physical), 3))
+    tau[:, 0] = fx[:, 0] + fx[:, 1]
+    tau[:, 1] = fy[:, 0] + fy[:, 1] + tunnel
+    tau[:, 2] = fy @ THRUSTER_X[:2] - fx @ THRUSTER_Y[:2] + THRUSTER_X[2] * tunnel
+    return tau
 
 
 def wrap_angle(angle: np.ndarray) -> np.ndarray:

@@ -1,0 +1,27 @@
+"""Shared fixtures: the read-only reference material beside the repository."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference"
+RECORDED_RUN = REFERENCE / "original-lp4-run"
+
+
+def reference_file(*parts: str) -> Path:
+    """A file of ../shared/reference, or skip the test when the reference material is absent."""
+    path = REFERENCE.joinpath(*parts)
+    if not path.exists():
+        pytest.skip(f"reference material not found at {path} (only the project's own clones have ../shared)")
+    return path
+
+
+@pytest.fixture(scope="session")
+def recorded_run() -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(trajectory, actions) of the original agent's recorded LP4 run."""
+    trajectory = pd.read_csv(reference_file("original-lp4-run", "trajectory.csv"))
+    actions = pd.read_csv(reference_file("original-lp4-run", "actions.csv"))
+    return trajectory, actions
