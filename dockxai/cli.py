@@ -6,6 +6,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import typer
 
 from dockxai import __version__
@@ -50,6 +51,155 @@ def main_options(
 ) -> None:
     """Global options come before the subcommand: dockxai --data-dir D --seed 3 collect ..."""
     context.obj = Settings(data_dir=data_dir, seed=seed, quiet=quiet)
+
+
+def _parse_numbers(text: str, count: int, option: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise DockxaiError(f"{option} needs {count} comma-separated numbers, got '{text}'") from None
+    if len(values) != count:
+        raise DockxaiError(f"{option} needs {count} comma-separated numbers, got {len(values)}")
+    return values
+
+
+def _rate(summary: dict) -> str:
+    return f"{summary['rate']:.1%} [{summary['low']:.1%}, {summary['high']:.1%}]"
+
+
+@app.command("train-agent")
+def train_agent(
+    context: typer.Context,
+    out: Path = typer.Option(None, help="Folder for checkpoint, log and agent.pt [default: DATA_DIR/agent]."),
+    phases: str = typer.Option("LP1,LP2,LP3,LP4", help="Learning phases to run, in order."),
+    activation: str = typer.Option("relu", help="Hidden activation: relu (thesis) or tanh (original code)."),
+    steps_scale: float = typer.Option(1.0, help="Multiply every phase's step budget (tests use tiny values)."),
+    vessels: int = typer.Option(64, min=1, help="Vessels simulated in parallel."),
+    threads: int = typer.Option(1, min=1, help="torch threads (1 measured faster on 2 cores)."),
+    resume: bool = typer.Option(False, help="Continue from the folder's checkpoint."),
+) -> None:
+    """Train the PPO docking agent through learning phases LP1 -> LP4; export a weights-only file."""
+    from dataclasses import replace
+
+    from dockxai.agent.train import DEFAULT_PLAN, TrainConfig, train
+
+    options = settings(context)
+    if steps_scale <= 0:
+        raise DockxaiError(f"--steps-scale must be positive, got {steps_scale}")
+    if activation not in ("relu", "tanh"):
+        raise DockxaiError(f"unknown --activation '{activation}'; valid: relu, tanh")
+    plan = tuple(replace(p, steps=max(1, int(p.steps * steps_scale))) for p in DEFAULT_PLAN)
+    config = TrainConfig(plan=plan, activation=activation, n_vessels=vessels, torch_threads=threads, seed=options.seed,
+                         chunk_steps=max(vessels, int(TrainConfig.chunk_steps * min(1.0, steps_scale))))
+    selected = tuple(p.strip().upper() for p in phases.split(",") if p.strip())
+    path = train(config, out or options.data_dir / "agent", resume=resume, quiet=options.quiet, phases=selected)
+    typer.echo(f"agent written to {path}")
+
+
+@app.command()
+def simulate(
+    context: typer.Context,
+    agent: Path = typer.Option(None, help="Agent file [default: the shipped agent]."),
+    pose: str = typer.Option(None, help="Start state x,y,psi,u,v,r [default: thesis Table 4.1]."),
+    steps: int = typer.Option(1000, help="Episode length (s)."),
+    episodes: int = typer.Option(None, help="Run this many random starts instead of one pose."),
+    phase: str = typer.Option("LP4", help="Learning phase whose starts --episodes draws."),
+) -> None:
+    """Run the agent for one episode (trace + plots) or over many random starts (rates)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from dockxai.agent.policy import load_policy, use_one_thread
+    from dockxai.evaluation.simulate import simulate_episodes, simulate_pose
+    from dockxai.simulation.phases import TABLE_4_1_POSE
+
+    options = settings(context)
+    loaded = load_policy(agent)
+    use_one_thread()
+    out_dir = options.data_dir / "simulate"
+    table = Table(title="simulate")
+    table.add_column("quantity")
+    table.add_column("value", justify="right")
+    if episodes is not None:
+        summary = simulate_episodes(loaded, loaded.policy.act, episodes, phase, steps, out_dir, seed=options.seed, quiet=options.quiet)
+        table.add_row("episodes", f"{episodes} ({phase}, {steps} s)")
+        table.add_row("collided (95 % Wilson)", _rate(summary["collided"]))
+        table.add_row("docked (95 % Wilson)", _rate(summary["docked"]))
+        table.add_row("mean time to dock (s)", f"{summary['mean_time_to_dock']:.0f}")
+        table.add_row("written", str(summary["path"]))
+    else:
+        start = _parse_numbers(pose, 6, "--pose") if pose else TABLE_4_1_POSE
+        result = simulate_pose(loaded, loaded.policy.act, start, steps, out_dir, seed=options.seed, quiet=options.quiet)
+        table.add_row("collided", str(result.collided))
+        table.add_row("docked", str(result.docked))
+        table.add_row("time to dock (s)", "-" if np.isnan(result.time_to_dock) else f"{result.time_to_dock:.0f}")
+        table.add_row("least d_obs (m)", f"{result.least_d_obs:.2f}")
+        table.add_row("written", str(result.trace_path.parent))
+    Console().print(table)
+
+
+@app.command()
+def collect(
+    context: typer.Context,
+    episodes: int = typer.Option(500, help="Number of episodes."),
+    seconds: int = typer.Option(500, help="Episode length at 1 Hz (s)."),
+    phase: str = typer.Option("LP4", help="Learning phase whose start region gives the starts."),
+    split: str = typer.Option("80/5/15", help="Percent of whole episodes in train/validation/test."),
+    agent: Path = typer.Option(None, help="Agent file [default: the shipped agent]."),
+    force: bool = typer.Option(False, help="Overwrite an existing dataset."),
+) -> None:
+    """Record the agent's actions over random starts into DATA_DIR/episodes.parquet."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from dockxai.agent.policy import load_policy, use_one_thread
+    from dockxai.dataset.collect import CollectConfig, check_config, collect as run_collect, parse_split
+
+    options = settings(context)
+    config = CollectConfig(episodes=episodes, seconds=seconds, phase=phase.upper(), split=parse_split(split), seed=options.seed)
+    check_config(config)
+    use_one_thread()
+    path, summary, reused = run_collect(load_policy(agent), config, options.data_dir, force=force, quiet=options.quiet)
+    table = Table(title=f"{path} ({'up to date, reused' if reused else 'written'})")
+    for column in summary.columns:
+        table.add_column(column, justify="left" if column == "split" else "right")
+    for row in summary.itertuples(index=False):
+        table.add_row(*(f"{v:.2%}" if isinstance(v, float) else str(v) for v in row))
+    Console().print(table)
+
+
+@app.command("fit-lmt")
+def fit_lmt_command(
+    context: typer.Context,
+    max_leaves: int = typer.Option(681, help="Leaves to grow (the thesis' tree has 681)."),
+    min_samples_leaf: int = typer.Option(50, help="Fewest training samples in a leaf."),
+    n_thresholds: int = typer.Option(32, help="Random candidate thresholds per feature per node; 0 tries every bin edge."),
+    max_bins: int = typer.Option(255, help="Quantile bins per state."),
+    max_depth: int = typer.Option(0, help="Deepest allowed leaf; 0 for no limit."),
+    ridge: float = typer.Option(1e-6, help="Ridge penalty per sample on each slope (z units)."),
+) -> None:
+    """Grow one Linear Model Tree for all five actions; writes DATA_DIR/models/lmt.json and metrics/lmt.parquet."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from dockxai.trees.lmt_stage import fit_lmt
+
+    options = settings(context)
+    for name, value in (("--n-thresholds", n_thresholds), ("--max-depth", max_depth)):
+        if value < 0:
+            raise DockxaiError(f"{name} must be 0 or more, got {value}")
+    summary = fit_lmt(
+        options.data_dir, seed=options.seed, quiet=options.quiet, max_leaves=max_leaves,
+        min_samples_leaf=min_samples_leaf, n_thresholds=n_thresholds or None, max_bins=max_bins,
+        max_depth=max_depth or None, ridge=ridge,
+    )
+    table = Table(title=f"{summary.model_path}: {summary.n_leaves} leaves, depth {summary.max_depth}, "
+                        f"fitted in {summary.fit_seconds:.1f} s")
+    for column in ("split", "action", "mae", "mse", "r2"):
+        table.add_column(column, justify="left" if column in ("split", "action") else "right")
+    for row in summary.metrics.itertuples(index=False):
+        table.add_row(row.split, row.action, f"{row.mae:.4f}", f"{row.mse:.4f}", f"{row.r2:.4f}")
+    Console().print(table)
 
 
 def main(argv: list[str] | None = None) -> None:

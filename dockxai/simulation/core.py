@@ -37,6 +37,8 @@ class RewardConfig:
     """Paid once when the hull touches land; the episode then ends."""
     progress_weight: float = 0.0
     """Reward per metre of approach to the berth in one step (0 in the original)."""
+    docked_bonus: float = 0.0
+    """Reward per step in which the docking criterion holds (0 in the original)."""
 
 
 @dataclass(frozen=True)
@@ -90,6 +92,7 @@ class DockingCore:
     n_vessels: int
     harbour: Harbour = field(default_factory=Harbour)
     reward: RewardConfig = field(default_factory=RewardConfig)
+    criterion: DockingCriterion = field(default_factory=DockingCriterion)
 
     def __post_init__(self) -> None:
         n = self.n_vessels
@@ -140,4 +143,6 @@ class DockingCore:
         reward -= config.obstacle_weight * np.exp(-(d_obs**2) / 2)
         reward -= config.action_change_weight * np.abs(actions - self.previous_action).sum(axis=1)
         reward += config.progress_weight * (distance_before - distance)
+        if config.docked_bonus:
+            reward += config.docked_bonus * self.criterion.holds(self.eta, self.nu, self.berth)
         return np.where(self.on_land, reward - config.collision_penalty, reward)

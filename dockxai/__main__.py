@@ -1,0 +1,5 @@
+"""`python -m dockxai` runs the command line."""
+
+from dockxai.cli import main
+
+main()

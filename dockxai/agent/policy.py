@@ -1,0 +1,134 @@
+"""The docking agent for inference: a small torch module loaded from a weights-only file.
+
+The policy maps the nine raw states (`dockxai.STATE_COLUMNS`, raw units) to five normalized
+actions in [-1, 1] (`dockxai.ACTION_COLUMNS`): observations are z-normalized with constants frozen
+from training, then an MLP (9-400-400-5 by default) gives the action mean through tanh.
+The deterministic action is that mean.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from dockxai.errors import DockxaiError
+from dockxai.storage import atomic_path
+
+POLICY_FORMAT = "dockxai-policy"
+POLICY_VERSION = 1
+DEFAULT_AGENT = Path(__file__).parent / "default" / "docking_agent.pt"
+"""The shipped agent, trained with `dockxai train-agent` (see its metadata)."""
+
+ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh}
+
+
+@dataclass(frozen=True)
+class PolicyArchitecture:
+    """Shape of the policy network."""
+
+    n_states: int = 9
+    hidden: tuple[int, ...] = (400, 400)
+    n_actions: int = 5
+    activation: str = "relu"
+    """Hidden-layer activation: "relu" (the thesis) or "tanh" (the original code)."""
+    clip: float = 10.0
+    """Normalized observations are clipped to [-clip, clip]."""
+
+
+def build_mlp(architecture: PolicyArchitecture) -> nn.Sequential:
+    """The mean network: hidden layers with the chosen activation, a linear layer, then tanh."""
+    if architecture.activation not in ACTIVATIONS:
+        raise ValueError(f"unknown activation '{architecture.activation}'; valid: {', '.join(ACTIVATIONS)}")
+    layers: list[nn.Module] = []
+    width = architecture.n_states
+    for hidden in architecture.hidden:
+        layers += [nn.Linear(width, hidden), ACTIVATIONS[architecture.activation]()]
+        width = hidden
+    layers += [nn.Linear(width, architecture.n_actions), nn.Tanh()]
+    return nn.Sequential(*layers)
+
+
+class DockingPolicy(nn.Module):
+    """Deterministic docking policy: raw states (N, 9) -> normalized actions (N, 5) in [-1, 1]."""
+
+    def __init__(self, architecture: PolicyArchitecture = PolicyArchitecture()) -> None:
+        super().__init__()
+        self.architecture = architecture
+        self.register_buffer("observation_mean", torch.zeros(architecture.n_states, dtype=torch.float64))
+        self.register_buffer("observation_std", torch.ones(architecture.n_states, dtype=torch.float64))
+        self.mean_network = build_mlp(architecture)
+
+    def forward(self, states: torch.Tensor) -> torch.Tensor:
+        clip = self.architecture.clip
+        normalized = ((states.double() - self.observation_mean) / self.observation_std).clamp(-clip, clip)
+        return self.mean_network(normalized.float())
+
+    @torch.no_grad()
+    def act(self, states: np.ndarray) -> np.ndarray:
+        """Deterministic normalized actions (N, 5) for raw states (N, 9), float64."""
+        return self(torch.as_tensor(np.asarray(states, dtype=np.float64))).double().numpy()
+
+
+
+@dataclass
+class AgentFile:
+    """A loaded agent: the policy, its metadata and the SHA-256 of its file."""
+
+    policy: DockingPolicy
+    metadata: dict[str, Any] = field(default_factory=dict)
+    sha256: str = ""
+    path: Path | None = None
+
+
+def use_one_thread() -> None:
+    """Run torch on one thread: on 2 cores, batched inference measured several times faster so."""
+    torch.set_num_threads(1)
+
+
+def save_policy(policy: DockingPolicy, path: str | Path, metadata: dict[str, Any]) -> Path:
+    """Write the policy as plain tensors plus a JSON metadata string (atomic)."""
+    header = {"format": POLICY_FORMAT, "version": POLICY_VERSION, "architecture": asdict(policy.architecture)}
+    document = {
+        "header": json.dumps(header),
+        "metadata": json.dumps(metadata, default=str),
+        "state": {name: tensor.detach().clone() for name, tensor in policy.state_dict().items()},
+    }
+    with atomic_path(path) as temporary:
+        torch.save(document, temporary)
+    return Path(path)
+
+
+def load_policy(path: str | Path | None = None) -> AgentFile:
+    """Load an agent file without executing code (`torch.load(weights_only=True)`).
+
+    `path` None loads the shipped agent. Raises DockxaiError for a missing, corrupt or foreign
+    file, or one whose tensors do not fit its declared architecture.
+    """
+    path = Path(path) if path is not None else DEFAULT_AGENT
+    if not path.exists():
+        raise DockxaiError(f"agent file {path} not found; pass --agent PATH or train one with `dockxai train-agent`")
+    try:
+        document = torch.load(path, map_location="cpu", weights_only=True)
+        header = json.loads(document["header"])
+        metadata = json.loads(document["metadata"])
+        state = document["state"]
+    except Exception as error:  # torch raises many kinds for a bad file
+        raise DockxaiError(f"{path} is not a readable dockxai agent file ({type(error).__name__}); retrain or re-export it") from None
+    if header.get("format") != POLICY_FORMAT or header.get("version") != POLICY_VERSION:
+        raise DockxaiError(f"{path} is not a dockxai agent file of version {POLICY_VERSION}")
+    try:
+        architecture = PolicyArchitecture(**{**header["architecture"], "hidden": tuple(header["architecture"]["hidden"])})
+        policy = DockingPolicy(architecture)
+        policy.load_state_dict(state, strict=True)
+    except (TypeError, ValueError, RuntimeError, KeyError) as error:
+        first_line = str(error).strip().splitlines()[0]
+        raise DockxaiError(f"{path}: tensors do not fit the declared architecture ({first_line})") from None
+    policy.eval()
+    return AgentFile(policy, metadata, hashlib.sha256(path.read_bytes()).hexdigest(), path)

@@ -1,0 +1,1 @@
+"""Judging the trees: offline metrics, closed-loop runs, scenario traces."""

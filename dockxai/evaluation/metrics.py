@@ -1,0 +1,37 @@
+"""Numbers that judge an imitation: regression errors and rates with confidence intervals."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.stats import norm
+from sklearn.metrics import mean_absolute_error, mean_squared_error, r2_score
+
+
+def wilson_interval(successes: int, trials: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval of a binomial rate; (nan, nan) for no trials."""
+    if trials <= 0:
+        return (math.nan, math.nan)
+    z = norm.ppf(0.5 + confidence / 2)
+    rate = successes / trials
+    centre = (rate + z * z / (2 * trials)) / (1 + z * z / trials)
+    half = z * math.sqrt(rate * (1 - rate) / trials + z * z / (4 * trials * trials)) / (1 + z * z / trials)
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def regression_scores(y_true: np.ndarray, y_predicted: np.ndarray) -> dict[str, float]:
+    """MAE, MSE and R^2 (scikit-learn's definitions; several outputs are pooled into one column)."""
+    y_true, y_predicted = np.ravel(y_true), np.ravel(y_predicted)
+    return {
+        "mae": float(mean_absolute_error(y_true, y_predicted)),
+        "mse": float(mean_squared_error(y_true, y_predicted)),
+        "r2": float(r2_score(y_true, y_predicted)),
+    }
+
+
+def rate_summary(flags: np.ndarray) -> dict[str, float]:
+    """Rate of True in `flags` with its 95 % Wilson interval."""
+    flags = np.asarray(flags, dtype=bool)
+    low, high = wilson_interval(int(flags.sum()), len(flags))
+    return {"rate": float(flags.mean()) if len(flags) else math.nan, "low": low, "high": high}

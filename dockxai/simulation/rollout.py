@@ -1,0 +1,143 @@
+"""The rollout engine: N vessels driven by one controller for a fixed time, batched.
+
+A controller maps the states of the vessels still afloat, (n, 9) raw units, to normalized
+actions (n, 5). A vessel whose hull touches land stops there (its episode has ended); the others
+sail on until `steps` seconds have passed. `collect`, `simulate`, `evaluate` and the agent's
+promotion checks all run through `rollout`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from dockxai.simulation.core import DockingCore, DockingCriterion, RewardConfig
+from dockxai.simulation.harbour import Harbour
+
+Controller = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclass
+class Rollout:
+    """What a rollout of N vessels over T steps recorded.
+
+    Arrays indexed [k, i] refer to second k of vessel i. `states[k]` is what the vessel observed
+    at second k and `actions[k]` what the controller answered; `poses[k]` the pose at second k.
+    A vessel that collided at second c has `alive[k]` False for k > c, and `states[c]` is the
+    state in which its hull touched land (l = 1); it takes no action there.
+    """
+
+    states: np.ndarray | None
+    """(T + 1, N, 9) observed states, when recorded."""
+    actions: np.ndarray | None
+    """(T, N, 5) normalized actions, when recorded."""
+    poses: np.ndarray | None
+    """(T + 1, N, 3) poses (x m, y m, psi rad), when recorded."""
+    rewards: np.ndarray | None
+    """(T, N) rewards, when recorded."""
+    alive: np.ndarray | None
+    """(T + 1, N) True while the vessel has not collided, when recorded."""
+    collided: np.ndarray
+    """(N,) True where the hull touched land."""
+    collision_time: np.ndarray
+    """(N,) second of the collision, -1 where none."""
+    docked: np.ndarray
+    """(N,) True where the final state meets the docking criterion (and no collision)."""
+    time_to_dock: np.ndarray
+    """(N,) first second from which the vessel stayed docked to the end; NaN where it did not."""
+    least_d_obs: np.ndarray
+    """(N,) least distance to the shore over the episode (m)."""
+    returns: np.ndarray
+    """(N,) summed reward."""
+    final_eta: np.ndarray
+    """(N, 3) last pose."""
+    final_nu: np.ndarray
+    """(N, 3) last body velocities."""
+
+
+def rollout(
+    controller: Controller,
+    eta: np.ndarray,
+    nu: np.ndarray,
+    berth: np.ndarray,
+    steps: int,
+    *,
+    record: bool = True,
+    reward: RewardConfig | None = None,
+    criterion: DockingCriterion | None = None,
+    harbour: Harbour | None = None,
+    on_step: Callable[[int], None] | None = None,
+) -> Rollout:
+    """Drive N vessels from eta (N, 3), nu (N, 3) towards berth ((N, 3) or (3,)) for `steps` s."""
+    if steps < 1:
+        raise ValueError(f"steps must be at least 1, got {steps}")
+    eta = np.atleast_2d(np.asarray(eta, dtype=float))
+    n = len(eta)
+    criterion = criterion or DockingCriterion()
+    core = DockingCore(n, harbour=harbour or Harbour(), reward=reward or RewardConfig())
+    core.reset(slice(None), eta, np.atleast_2d(nu), np.broadcast_to(np.asarray(berth, dtype=float), (n, 3)))
+    states = core.observe()
+    alive = ~core.on_land
+    collision_time = np.where(core.on_land, 0, -1)
+    docked_since = np.full(n, np.nan)
+    least_d_obs = states[:, 6].copy()
+    returns = np.zeros(n)
+    trace = _Trace(steps, n) if record else None
+    if trace:
+        trace.put_state(0, states, core.eta, alive)
+    for k in range(steps):
+        actions = np.zeros((n, 5))
+        moving = np.flatnonzero(alive)
+        if len(moving):
+            actions[moving] = controller(states[moving])
+        previous_eta, previous_nu = core.eta.copy(), core.nu.copy()
+        result = core.step(actions)
+        # Vessels that already collided stay where they ended.
+        core.eta[~alive], core.nu[~alive] = previous_eta[~alive], previous_nu[~alive]
+        step_reward = np.where(alive, result.reward, 0.0)
+        returns += step_reward
+        hit = alive & result.collided
+        collision_time[hit] = k + 1
+        states = np.where(alive[:, None], result.observation, states)
+        least_d_obs = np.where(alive, np.minimum(least_d_obs, states[:, 6]), least_d_obs)
+        alive = alive & ~hit
+        docked_now = alive & criterion.holds(core.eta, core.nu, core.berth)
+        docked_since = np.where(docked_now, np.where(np.isnan(docked_since), k + 1, docked_since), np.nan)
+        if trace:
+            trace.put_action(k, actions, step_reward)
+            trace.put_state(k + 1, states, core.eta, alive)
+        if on_step:
+            on_step(k + 1)
+    collided = collision_time >= 0
+    return Rollout(
+        states=trace.states if trace else None,
+        actions=trace.actions if trace else None,
+        poses=trace.poses if trace else None,
+        rewards=trace.rewards if trace else None,
+        alive=trace.alive if trace else None,
+        collided=collided,
+        collision_time=collision_time,
+        docked=~collided & ~np.isnan(docked_since),
+        time_to_dock=docked_since,
+        least_d_obs=least_d_obs,
+        returns=returns,
+        final_eta=core.eta.copy(),
+        final_nu=core.nu.copy(),
+    )
+
+
+class _Trace:
+    def __init__(self, steps: int, n: int) -> None:
+        self.states = np.zeros((steps + 1, n, 9))
+        self.actions = np.zeros((steps, n, 5))
+        self.poses = np.zeros((steps + 1, n, 3))
+        self.rewards = np.zeros((steps, n))
+        self.alive = np.zeros((steps + 1, n), dtype=bool)
+
+    def put_state(self, k: int, states: np.ndarray, eta: np.ndarray, alive: np.ndarray) -> None:
+        self.states[k], self.poses[k], self.alive[k] = states, eta, alive
+
+    def put_action(self, k: int, actions: np.ndarray, rewards: np.ndarray) -> None:
+        self.actions[k], self.rewards[k] = actions, rewards
