@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from dockxai.simulation.vessel import wrap_angle
@@ -75,42 +76,60 @@ class Harbour:
         outside = corners @ self._water_normal.T >= self._water_offset  # (N, n_hull, n_edges)
         return outside.reshape(len(corners), -1).any(axis=1)
 
-    def hull_reach(self, bearing: np.ndarray) -> np.ndarray:
-        """Distance from the hull centre to its boundary along a body-frame bearing (m)."""
-        direction = np.stack([np.cos(bearing), np.sin(bearing)], axis=-1)
-        along = direction @ self._hull_normal.T  # (..., n_hull_edges)
-        with np.errstate(divide="ignore"):
-            reach = np.where(along > 1e-12, self._hull_offset / np.where(along > 1e-12, along, 1.0), np.inf)
-        return reach.min(axis=-1)
-
     def nearest_obstacle(self, eta: np.ndarray, corners: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(d_obs, psi_tilde_obs) for poses eta (N, 3).
 
         For each shore edge, q is the point of the edge nearest to any hull corner; its bearing
         from the centre in the body frame is beta = ssa(atan2(q - p) - psi) and its clearance is
-        |q - p| minus the hull's reach along beta. d_obs is the least clearance over the edges
-        (m) and psi_tilde_obs its bearing (rad). `corners` may pass `hull_corners(eta)` along.
+        |q - p| minus the hull's reach along beta (the distance from the centre to the hull's
+        boundary in that direction). d_obs is the least clearance over the edges (m) and
+        psi_tilde_obs its bearing (rad). `corners` may pass `hull_corners(eta)` along.
         """
-        corners = self.hull_corners(eta) if corners is None else corners  # (N, H, 2)
-        relative = corners[:, :, None, :] - self._edge_start  # (N, H, E, 2)
-        edge = self._edge_vector
-        fraction = np.clip((relative * edge).sum(-1) / (edge * edge).sum(-1), 0.0, 1.0)
-        nearest = self._edge_start + fraction[..., None] * edge  # (N, H, E, 2)
-        gap = ((corners[:, :, None, :] - nearest) ** 2).sum(-1)  # (N, H, E)
-        best_corner = gap.argmin(axis=1)  # (N, E)
-        vessels = np.arange(len(eta))[:, None]
-        edges = np.arange(len(edge))[None, :]
-        q = nearest[vessels, best_corner, edges]  # (N, E, 2)
-        offset = q - eta[:, None, :2]
-        bearing = wrap_angle(np.arctan2(offset[..., 1], offset[..., 0]) - eta[:, 2:3])
-        clearance = np.hypot(offset[..., 0], offset[..., 1]) - self.hull_reach(bearing)
-        nearest_edge = clearance.argmin(axis=1)
-        rows = np.arange(len(eta))
-        return clearance[rows, nearest_edge], bearing[rows, nearest_edge]
+        corners = self.hull_corners(eta) if corners is None else corners
+        d_obs, bearing = np.empty(len(eta)), np.empty(len(eta))
+        _nearest_obstacle(np.ascontiguousarray(eta, dtype=float), np.ascontiguousarray(corners), self._edge_start,
+                          self._edge_vector, self._hull_normal, self._hull_offset, d_obs, bearing)
+        return d_obs, bearing
 
     def contains(self, points: np.ndarray) -> np.ndarray:
         """True where (N, 2) points lie strictly inside the water."""
         return (points @ self._water_normal.T < self._water_offset).all(axis=-1)
+
+
+@numba.njit(cache=True)
+def _nearest_obstacle(eta, corners, edge_start, edge_vector, hull_normal, hull_offset, d_obs, bearing_out):
+    """Kernel of `Harbour.nearest_obstacle`: loops over vessels, shore edges and hull corners.
+
+    Compiled because the same work in numpy takes some thirty array operations per step, which
+    dominate a single vessel's step; the loop form reads as the definition does.
+    """
+    for i in range(eta.shape[0]):
+        best = np.inf
+        best_bearing = 0.0
+        for e in range(edge_start.shape[0]):
+            ex, ey = edge_vector[e, 0], edge_vector[e, 1]
+            length2 = ex * ex + ey * ey
+            qx, qy, nearest_gap = 0.0, 0.0, np.inf
+            for h in range(corners.shape[1]):
+                cx, cy = corners[i, h, 0], corners[i, h, 1]
+                fraction = ((cx - edge_start[e, 0]) * ex + (cy - edge_start[e, 1]) * ey) / length2
+                fraction = min(1.0, max(0.0, fraction))
+                px, py = edge_start[e, 0] + fraction * ex, edge_start[e, 1] + fraction * ey
+                gap = (cx - px) ** 2 + (cy - py) ** 2
+                if gap < nearest_gap:
+                    nearest_gap, qx, qy = gap, px, py
+            dx, dy = qx - eta[i, 0], qy - eta[i, 1]
+            bearing = (np.arctan2(dy, dx) - eta[i, 2] + np.pi) % (2.0 * np.pi) - np.pi
+            reach = np.inf
+            for k in range(hull_normal.shape[0]):
+                along = np.cos(bearing) * hull_normal[k, 0] + np.sin(bearing) * hull_normal[k, 1]
+                if along > 1e-12:
+                    reach = min(reach, hull_offset[k] / along)
+            clearance = np.sqrt(dx * dx + dy * dy) - reach
+            if clearance < best:
+                best, best_bearing = clearance, bearing
+        d_obs[i] = best
+        bearing_out[i] = best_bearing
 
 
 def observe(

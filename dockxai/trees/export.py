@@ -1,0 +1,240 @@
+"""Save and load fitted tree models as checksummed JSON, and print trees as text rules or Graphviz.
+
+A model file is one JSON document:
+
+    {"format": "dockxai-model", "version": 1, "kind": "lmt" | "ort" | "nnrt",
+     "payload": <the estimator's to_payload()>, "provenance": <dockxai.storage.provenance record>,
+     "checksum": <SHA-256 hex of the canonical JSON of {"kind": ..., "payload": ...}>}
+
+Canonical JSON is sorted keys, no spaces, no NaN. Loading never executes code: it checks the
+format, version, kind and checksum, then hands the payload to the kind's `from_payload`, which
+validates it. Any estimator with `model_kind`, `to_payload` and `from_payload` can be saved.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from importlib import import_module
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dockxai.storage import atomic_path
+from dockxai.trees.structure import LEAF, TreeArrays
+
+FORMAT = "dockxai-model"
+VERSION = 1
+
+MODEL_KINDS: dict[str, tuple[str, str]] = {
+    "lmt": ("dockxai.trees.lmt", "LinearModelTreeRegressor"),
+    "ort": ("dockxai.trees.ort", "OptimalTreeRegressor"),
+    "nnrt": ("dockxai.trees.nnrt", "NNRTRegressor"),
+}
+"""Model kind -> (module, class name); the module is imported only when a file of that kind is loaded."""
+
+_DOCUMENT_KEYS = frozenset({"format", "version", "kind", "payload", "provenance", "checksum"})
+
+
+def model_class(kind: str) -> type:
+    """The estimator class registered for a model kind."""
+    if kind not in MODEL_KINDS:
+        raise ValueError(f"unknown model kind {kind!r}; known kinds: {', '.join(MODEL_KINDS)}")
+    module, name = MODEL_KINDS[kind]
+    return getattr(import_module(module), name)
+
+
+def checksum(kind: str, payload: dict[str, Any]) -> str:
+    """SHA-256 hex of the canonical JSON of kind and payload."""
+    canonical = json.dumps({"kind": kind, "payload": payload}, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(canonical.encode()).hexdigest()
+
+
+def save_model(model: Any, path: str | os.PathLike, *, provenance: dict[str, Any]) -> Path:
+    """Write a fitted estimator to `path` as a dockxai model file, atomically; returns the path."""
+    kind = getattr(model, "model_kind", None)
+    if kind not in MODEL_KINDS or type(model) is not model_class(kind):
+        raise ValueError(f"{type(model).__name__} is not a registered tree model; known kinds: {', '.join(MODEL_KINDS)}")
+    payload = model.to_payload()
+    document = {
+        "format": FORMAT,
+        "version": VERSION,
+        "kind": kind,
+        "payload": payload,
+        "provenance": provenance,
+        "checksum": checksum(kind, payload),
+    }
+    text = json.dumps(document, indent=1, sort_keys=True, allow_nan=False)
+    with atomic_path(path) as temporary:
+        temporary.write_text(text + "\n")
+    return Path(path)
+
+
+def load_model(path: str | os.PathLike) -> Any:
+    """Read a model file written by `save_model`; raise ValueError naming the file if it is not one."""
+    path = Path(path)
+    try:
+        document = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{path}: model file not found; fit the model first") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise ValueError(f"{path}: not a JSON model file ({error}); refit the model") from None
+    if not isinstance(document, dict) or document.get("format") != FORMAT:
+        raise ValueError(f"{path}: not a {FORMAT} file; pass a model written by dockxai")
+    if set(document) != _DOCUMENT_KEYS:
+        raise ValueError(f"{path}: model document keys {sorted(document)} are not {sorted(_DOCUMENT_KEYS)}; refit the model")
+    if document["version"] != VERSION:
+        raise ValueError(f"{path}: model file version {document['version']!r} is not {VERSION}; refit with this dockxai")
+    kind, payload = document["kind"], document["payload"]
+    if kind not in MODEL_KINDS:
+        raise ValueError(f"{path}: unknown model kind {kind!r}; known kinds: {', '.join(MODEL_KINDS)}")
+    if not isinstance(payload, dict) or checksum(kind, payload) != document["checksum"]:
+        raise ValueError(f"{path}: checksum mismatch, the file was changed after it was saved; refit the model")
+    try:
+        return model_class(kind).from_payload(payload)
+    except ValueError as error:
+        raise ValueError(f"{path}: invalid {kind} model ({error}); refit the model") from None
+
+
+def export_text(
+    model_or_tree: Any,
+    feature_names: list[str] | None = None,
+    output_names: list[str] | None = None,
+    *,
+    precision: int = 4,
+) -> str:
+    """The tree as indented rules (`|--- u <= 0.7`), each leaf followed by its linear models.
+
+    A model is printed in raw input units (its `raw_tree_()`); numbers get `precision`
+    significant digits.
+    """
+    tree, features, outputs = _tree_and_names(model_or_tree, feature_names, output_names)
+    lines = []
+    stack = [(0, 0, "")]  # (node, depth, rule that leads to it)
+    while stack:
+        node, depth, rule = stack.pop()
+        indent = "|   " * depth
+        if rule:
+            lines.append(f"{indent}|--- {rule}")
+            indent += "|   "
+        if tree.children_left[node] == LEAF:
+            lines.append(f"{indent}|--- leaf {node}: {tree.n_node_samples[node]} samples")
+            lines.extend(f"{indent}|       {equation}" for equation in _leaf_equations(tree, node, features, outputs, precision))
+            continue
+        name = features[tree.feature[node]]
+        threshold = _number(tree.threshold[node], precision)
+        child_depth = depth + 1 if rule else depth
+        stack.append((tree.children_right[node], child_depth, f"{name} >  {threshold}"))
+        stack.append((tree.children_left[node], child_depth, f"{name} <= {threshold}"))
+    return "\n".join(lines) + "\n"
+
+
+def export_graphviz(
+    model_or_tree: Any,
+    feature_names: list[str] | None = None,
+    output_names: list[str] | None = None,
+    *,
+    precision: int = 4,
+) -> str:
+    """Graphviz dot source of the tree: split tests on internal nodes, linear models on leaves."""
+    tree, features, outputs = _tree_and_names(model_or_tree, feature_names, output_names)
+    lines = ["digraph Tree {", 'node [shape=box, fontname="helvetica"];', 'edge [fontname="helvetica"];']
+    for node in range(tree.n_nodes):
+        samples = f"samples = {tree.n_node_samples[node]}"
+        if tree.children_left[node] == LEAF:
+            label = "\\n".join([f"leaf {node}", samples, *_leaf_equations(tree, node, features, outputs, precision)])
+            lines.append(f'{node} [label="{_escape(label)}", style=rounded];')
+            continue
+        test = f"{features[tree.feature[node]]} <= {_number(tree.threshold[node], precision)}"
+        lines.append(f'{node} [label="{_escape(test)}\\n{samples}"];')
+        lines.append(f'{node} -> {tree.children_left[node]} [label="yes"];')
+        lines.append(f'{node} -> {tree.children_right[node]} [label="no"];')
+    lines.append("}")
+    return "\n".join(lines) + "\n"
+
+
+def _tree_and_names(
+    model_or_tree: Any, feature_names: list[str] | None, output_names: list[str] | None
+) -> tuple[TreeArrays, list[str], list[str]]:
+    if isinstance(model_or_tree, TreeArrays):
+        tree = model_or_tree
+        known_features, known_outputs = None, None
+    elif hasattr(model_or_tree, "raw_tree_"):
+        tree = model_or_tree.raw_tree_()
+        known_features = getattr(model_or_tree, "feature_names_in_", None)
+        known_outputs = getattr(model_or_tree, "output_names_", None)
+    else:
+        raise ValueError(f"cannot export a {type(model_or_tree).__name__}; pass a TreeArrays or a fitted tree model")
+    features = _names(feature_names, known_features, "x", tree.n_features, "feature_names")
+    outputs = _names(output_names, known_outputs, "y", tree.n_outputs, "output_names")
+    return tree, features, outputs
+
+
+def _names(given: Any, known: Any, prefix: str, count: int, argument: str) -> list[str]:
+    names = given if given is not None else known
+    if names is None:
+        return [f"{prefix}{index}" for index in range(count)]
+    names = [str(name) for name in names]
+    if len(names) != count:
+        raise ValueError(f"{argument} has {len(names)} names but the tree has {count}; pass one name each")
+    return names
+
+
+def _leaf_equations(tree: TreeArrays, node: int, features: list[str], outputs: list[str], precision: int) -> list[str]:
+    equations = []
+    for output, name in enumerate(outputs):
+        terms = [_number(tree.intercept[node, output], precision)]
+        for feature, weight in enumerate(tree.coef[node, output]):
+            if weight != 0.0:
+                sign = "-" if weight < 0 else "+"
+                terms.append(f"{sign} {_number(abs(weight), precision)} * {features[feature]}")
+        equations.append(f"{name} = {' '.join(terms)}")
+    return equations
+
+
+def _number(value: float, precision: int) -> str:
+    return f"{float(value):.{precision}g}"
+
+
+def _escape(label: str) -> str:
+    return label.replace('"', '\\"')
+
+
+def payload_fields(payload: Any, keys: tuple[str, ...]) -> None:
+    """Raise ValueError unless `payload` is a dict with exactly `keys`."""
+    if not isinstance(payload, dict):
+        raise ValueError(f"payload must be a dict, got {type(payload).__name__}")
+    if set(payload) != set(keys):
+        missing, unknown = sorted(set(keys) - set(payload)), sorted(set(payload) - set(keys))
+        raise ValueError(f"payload has missing keys {missing} and unknown keys {unknown}")
+
+
+def payload_count(payload: dict[str, Any], name: str) -> int:
+    """A positive integer field of a payload."""
+    value = payload[name]
+    if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+        raise ValueError(f"payload field {name!r} must be a positive integer, got {value!r}")
+    return value
+
+
+def payload_floats(payload: dict[str, Any], name: str, shape: tuple[int, ...]) -> np.ndarray:
+    """A payload list of numbers as a finite float64 array of the given shape."""
+    try:
+        array = np.asarray(payload[name], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"payload field {name!r} must be a list of numbers") from None
+    if array.shape != shape or not np.all(np.isfinite(array)):
+        raise ValueError(f"payload field {name!r} must be finite numbers of shape {shape}, got shape {array.shape}")
+    return array
+
+
+def payload_names(payload: dict[str, Any], name: str, count: int) -> list[str] | None:
+    """A payload field holding None or a list of `count` strings."""
+    names = payload[name]
+    if names is None:
+        return None
+    if not isinstance(names, list) or len(names) != count or not all(isinstance(n, str) for n in names):
+        raise ValueError(f"payload field {name!r} must be null or a list of {count} strings")
+    return names
