@@ -1,4 +1,6 @@
 # dockxai: two commands on a fresh machine, `make all` and `make test`.
+# Each stage is a real file target, so a second `make all` with nothing changed does nothing and a
+# changed input reruns only the stages downstream of it.
 SHELL := /bin/bash
 .DELETE_ON_ERROR:
 .DEFAULT_GOAL := all
@@ -8,9 +10,19 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.install.stamp
 DATA ?= data
-DOCKXAI := $(BIN)/dockxai --data-dir $(DATA)
+SEED ?= 0
+DOCKXAI := $(BIN)/dockxai --data-dir $(DATA) --seed $(SEED)
+ACTIONS := f1 f2 f3 a1 a2
 
-.PHONY: install test bench all clean
+AGENT := dockxai/agent/default/docking_agent.pt
+EPISODES := $(DATA)/episodes.parquet
+LMT := $(DATA)/metrics/lmt.parquet
+ORT := $(foreach a,$(ACTIONS),$(DATA)/metrics/ort_$(a).parquet)
+NNRT := $(foreach a,$(ACTIONS),$(DATA)/metrics/nnrt_$(a).parquet)
+EVALUATION := $(DATA)/evaluation/closed_loop.parquet
+REPORT := $(DATA)/report/index.html
+
+.PHONY: install test bench all agent clean
 
 install: $(STAMP)
 
@@ -28,10 +40,31 @@ test: $(STAMP)
 bench: $(STAMP)
 	@for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
 
-all: $(STAMP) $(DATA)/simulate/trace.parquet
+all: $(STAMP) $(REPORT)
+	@echo "report: $(REPORT) (and $(DATA)/report/report.md)"
 
-$(DATA)/simulate/trace.parquet: $(STAMP)
-	$(DOCKXAI) simulate
+$(EPISODES): $(AGENT) | $(STAMP)
+	$(DOCKXAI) collect --episodes 500 --force
+
+$(LMT): $(EPISODES) | $(STAMP)
+	$(DOCKXAI) fit-lmt
+
+$(DATA)/metrics/ort_%.parquet: $(EPISODES) | $(STAMP)
+	$(DOCKXAI) fit-ort --action $* --max-depth 10
+
+$(DATA)/metrics/nnrt_%.parquet: $(EPISODES) | $(STAMP)
+	$(DOCKXAI) fit-nnrt --action $* --max-depth 4
+
+$(EVALUATION): $(AGENT) $(LMT) $(ORT) $(NNRT) | $(STAMP)
+	$(DOCKXAI) evaluate
+
+$(REPORT): $(EVALUATION) | $(STAMP)
+	$(DOCKXAI) report
+
+# Retrain the shipped agent from scratch (not part of `all`; about an hour on 2 cores).
+agent: $(STAMP)
+	$(DOCKXAI) train-agent --out $(DATA)/agent
+	cp $(DATA)/agent/agent.pt $(AGENT)
 
 clean:
 	rm -rf $(VENV) .pytest_cache build *.egg-info

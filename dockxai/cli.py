@@ -202,6 +202,49 @@ def fit_lmt_command(
     Console().print(table)
 
 
+@app.command()
+def evaluate(
+    context: typer.Context,
+    episodes: int = typer.Option(100, help="Random starts shared by every configuration (paired comparison)."),
+    seconds: int = typer.Option(1000, help="Episode length (s)."),
+    phase: str = typer.Option("LP4", help="Learning phase whose start region gives the starts."),
+    only: str = typer.Option("", help="Comma list of configuration names or patterns, e.g. agent,lmt:all,ort:f3:*"),
+    agent: Path = typer.Option(None, help="Agent file [default: the shipped agent]."),
+) -> None:
+    """Judge every fitted model offline (test split) and in closed loop; trace the Table 4.1 scenario."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from dockxai.agent.policy import load_policy, use_one_thread
+    from dockxai.evaluation.evaluate import EvaluateConfig, evaluate as run_evaluate
+
+    options = settings(context)
+    config = EvaluateConfig(episodes=episodes, seconds=seconds, phase=phase.upper(), seed=options.seed,
+                            only=tuple(p.strip() for p in only.split(",") if p.strip()))
+    loaded = load_policy(agent)
+    use_one_thread()
+    summary = run_evaluate(loaded, options.data_dir, config, quiet=options.quiet)
+    table = Table(title=f"closed loop: {episodes} episodes of {seconds} s ({phase})")
+    for column in ("configuration", "collisions", "collision rate (95 %)", "docked", "time to dock (s)", "least d_obs (m)"):
+        table.add_column(column, justify="left" if column == "configuration" else "right")
+    for row in summary.closed_loop.itertuples(index=False):
+        table.add_row(row.configuration, str(row.collisions),
+                      f"{row.collision_rate:.0%} [{row.collision_low:.0%}, {row.collision_high:.0%}]",
+                      f"{row.docked_rate:.0%}", "-" if np.isnan(row.mean_time_to_dock) else f"{row.mean_time_to_dock:.0f}",
+                      f"{row.least_d_obs:.2f}")
+    Console().print(table)
+    typer.echo(f"tables written to {summary.paths[0].parent}")
+
+
+@app.command()
+def report(context: typer.Context) -> None:
+    """Write DATA_DIR/report/index.html and report.md from the stage outputs (nothing is refitted)."""
+    from dockxai.report.build import build_report
+
+    page, markdown = build_report(settings(context).data_dir)
+    typer.echo(f"report written to {page} and {markdown}")
+
+
 def main(argv: list[str] | None = None) -> None:
     """Console entry point: problems the user can fix print one line on stderr, no traceback."""
     try:

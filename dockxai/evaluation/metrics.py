@@ -21,12 +21,12 @@ def wilson_interval(successes: int, trials: int, confidence: float = 0.95) -> tu
 
 
 def regression_scores(y_true: np.ndarray, y_predicted: np.ndarray) -> dict[str, float]:
-    """MAE, MSE and R^2 (scikit-learn's definitions; several outputs are pooled into one column)."""
-    y_true, y_predicted = np.ravel(y_true), np.ravel(y_predicted)
+    """MAE, MSE and R^2 by scikit-learn. Several outputs (columns) are pooled: MAE and MSE over
+    every entry, R^2 as 1 - total squared error / total variance (`variance_weighted`)."""
     return {
         "mae": float(mean_absolute_error(y_true, y_predicted)),
         "mse": float(mean_squared_error(y_true, y_predicted)),
-        "r2": float(r2_score(y_true, y_predicted)),
+        "r2": float(r2_score(y_true, y_predicted, multioutput="variance_weighted")),
     }
 
 

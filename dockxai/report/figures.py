@@ -72,3 +72,120 @@ def states_figure(times: np.ndarray, curves: dict[str, np.ndarray], *, title: st
     series = {name: {label: values[:, j] for label, values in curves.items()}
               for j, name in enumerate(STATE_COLUMNS) if name != "l"}
     return series_figure(times, series, STATE_LABELS, title=title)
+
+
+def start_points(episodes, path: Path) -> Path:
+    """Start poses of the episodes over the harbour, coloured by split (thesis Figure 3.3)."""
+    from dockxai.simulation.harbour import BERTH
+
+    starts = episodes[episodes["t"] == 0]
+    figure, ax = plt.subplots(figsize=(6.5, 7.5))
+    draw_harbour(ax, Harbour(), np.array(BERTH))
+    for split, marker in (("train", "o"), ("validation", "s"), ("test", "^")):
+        mine = starts[starts["split"] == split]
+        ax.scatter(mine["y"], mine["x"], s=10, marker=marker, label=f"{split} ({len(mine)})")
+    collided = starts[starts["collided"]]
+    ax.scatter(collided["y"], collided["x"], s=40, facecolors="none", edgecolors="red", label=f"collided ({len(collided)})")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title("Start points of the episodes")
+    return save_figure(figure, path)
+
+
+def fit_time(logs: dict, path: Path) -> Path:
+    """ORT fit time (s, summed over the lambda grid) against depth, one curve per action."""
+    figure, ax = plt.subplots(figsize=(6.5, 4))
+    for action, log in logs.items():
+        per_depth = log.groupby("depth")["fit_seconds"].sum()
+        ax.plot(per_depth.index, per_depth.values, marker="o", label=action)
+    ax.set_xlabel("depth")
+    ax.set_ylabel("fit time (s)")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    ax.set_title("ORT fit time against depth")
+    return save_figure(figure, path)
+
+
+def tree_drawing(tree, feature_names: list[str], path: Path, output: int = 0) -> Path:
+    """Boxes and arrows of a (shallow) tree: splits at inner nodes, linear models at the leaves."""
+    depth = tree.node_depth()
+    figure, ax = plt.subplots(figsize=(4 + 2.5 * 2 ** min(int(depth.max()), 3), 1.6 + 1.6 * int(depth.max())))
+    ax.axis("off")
+    positions: dict[int, tuple[float, float]] = {}
+
+    def place(node: int, left: float, right: float) -> None:
+        positions[node] = ((left + right) / 2, -depth[node])
+        if tree.children_left[node] >= 0:
+            middle = (left + right) / 2
+            place(int(tree.children_left[node]), left, middle)
+            place(int(tree.children_right[node]), middle, right)
+
+    place(0, 0.0, 1.0)
+    for node, (x, y) in positions.items():
+        if tree.children_left[node] >= 0:
+            label = f"{feature_names[tree.feature[node]]} <= {tree.threshold[node]:.3g}\n{tree.n_node_samples[node]} samples"
+            for child, side in ((tree.children_left[node], "yes"), (tree.children_right[node], "no")):
+                cx, cy = positions[int(child)]
+                ax.annotate("", xy=(cx, cy + 0.25), xytext=(x, y - 0.25), arrowprops=dict(arrowstyle="->"))
+                ax.text((x + cx) / 2, (y + cy) / 2, side, fontsize=8, ha="center")
+        else:
+            terms = [f"{tree.intercept[node, output]:+.3g}"]
+            terms += [f"{tree.coef[node, output, j]:+.3g} {name}" for j, name in enumerate(feature_names)
+                      if abs(tree.coef[node, output, j]) > 0]
+            lines = [" ".join(terms[i:i + 3]) for i in range(0, len(terms), 3)]
+            label = f"leaf {node}: {tree.n_node_samples[node]} samples\ny = " + "\n    ".join(lines)
+        ax.text(x, y, label, ha="center", va="center", fontsize=7, family="monospace",
+                bbox=dict(boxstyle="round", facecolor="#eef5fb" if tree.children_left[node] >= 0 else "#f6f6e8"))
+    ax.set_xlim(-0.05, 1.05)
+    ax.set_ylim(-depth.max() - 0.7, 0.7)
+    return save_figure(figure, path)
+
+
+def loss_curves(loss, chosen, path: Path) -> Path:
+    """Training and validation loss per epoch of the chosen model of each depth (thesis Figure 4.22)."""
+    figure, ax = plt.subplots(figsize=(7, 4))
+    for row in chosen.itertuples(index=False):
+        mine = loss[(loss["depth"] == row.depth) & np.isclose(loss["regression_lambda"], row.regression_lambda)]
+        line, = ax.plot(mine["epoch"], mine["train_loss"], label=f"depth {row.depth} train")
+        ax.plot(mine["epoch"], mine["validation_loss"], linestyle="--", color=line.get_color(), label=f"depth {row.depth} validation")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("loss (mean squared error)")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    return save_figure(figure, path)
+
+
+def scenario_trajectory(trace, name: str, path: Path) -> Path:
+    from dockxai.simulation.harbour import BERTH
+
+    return save_figure(trajectory_figure({name: trace[["x", "y", "psi"]].to_numpy()}, np.array(BERTH),
+                                         title=f"Trajectory: {name}"), path)
+
+
+def scenario_actions(trace, name: str, path: Path) -> Path:
+    """Physical actions of the controller and of the agent in the same states."""
+    from dockxai.simulation.vessel import physical_actions
+
+    acted = trace.iloc[:-1]
+    times = acted["t"].to_numpy()
+    curves = {name: physical_actions(acted[list(ACTION_COLUMNS)].to_numpy())}
+    if name != "agent":
+        curves["agent in the same states"] = physical_actions(acted[[f"agent_{a}" for a in ACTION_COLUMNS]].to_numpy())
+    return save_figure(actions_figure(times, curves, title=f"Actions: {name}"), path)
+
+
+def scenario_states(trace, name: str, path: Path) -> Path:
+    return save_figure(states_figure(trace["t"].to_numpy(), {name: trace[list(STATE_COLUMNS)].to_numpy()},
+                                     title=f"States: {name}"), path)
+
+
+def scenario_importance(trace, name: str, path: Path) -> Path | None:
+    """Feature importance of each tree-driven action over time (None when no action is tree-driven)."""
+    driven = [a for a in ACTION_COLUMNS if trace[[f"importance_{a}_{s}" for s in STATE_COLUMNS]].notna().any().any()]
+    if not driven:
+        return None
+    times = trace["t"].to_numpy()
+    series = {a: {s: trace[f"importance_{a}_{s}"].to_numpy() for s in STATE_COLUMNS if s != "l"} for a in driven}
+    labels = {a: f"importance in {a}" for a in driven}
+    return save_figure(series_figure(times, series, labels, title=f"Feature importance: {name}"), path)

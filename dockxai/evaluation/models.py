@@ -1,0 +1,217 @@
+"""Fitted tree models in a data directory, and controllers assembled from them and the agent.
+
+Model files: `models/lmt.json` (one tree for all five actions), `models/ort/<action>/depth_<d>.json`
+and `models/nnrt/<action>/depth_<d>.json` (one tree per action and depth). A replacement such as
+`f3=ort:8` drives action f3 by the depth-8 ORT; `all=lmt` drives every action by the LMT.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from dockxai import ACTION_COLUMNS, STATE_COLUMNS
+from dockxai.errors import DockxaiError
+
+MODEL_KINDS = ("lmt", "ort", "nnrt")
+_DEPTH_FILE = re.compile(r"depth_(\d+)\.json$")
+
+
+@dataclass(frozen=True)
+class ModelRef:
+    """Where one fitted model lives: kind, the action it drives (None: LMT, all), depth."""
+
+    kind: str
+    action: str | None
+    depth: int | None
+    path: Path
+
+    @property
+    def label(self) -> str:
+        """Short name: `lmt`, `ort:f3:8`, `nnrt:a1:2`."""
+        return self.kind if self.action is None else f"{self.kind}:{self.action}:{self.depth}"
+
+
+def model_path(data_dir: Path, kind: str, action: str | None = None, depth: int | None = None) -> Path:
+    """The file of a model in a data directory."""
+    if kind == "lmt":
+        return Path(data_dir) / "models" / "lmt.json"
+    return Path(data_dir) / "models" / kind / str(action) / f"depth_{depth}.json"
+
+
+def find_models(data_dir: Path) -> list[ModelRef]:
+    """Every fitted model file of the data directory, LMT first, then ORT and NNRT by action, depth."""
+    data_dir = Path(data_dir)
+    found: list[ModelRef] = []
+    if model_path(data_dir, "lmt").exists():
+        found.append(ModelRef("lmt", None, None, model_path(data_dir, "lmt")))
+    for kind in ("ort", "nnrt"):
+        for action in ACTION_COLUMNS:
+            folder = data_dir / "models" / kind / action
+            depths = sorted(int(m.group(1)) for p in folder.glob("depth_*.json") if (m := _DEPTH_FILE.search(p.name)))
+            found += [ModelRef(kind, action, d, folder / f"depth_{d}.json") for d in depths]
+    return found
+
+
+@dataclass
+class ActionModel:
+    """A loaded model that answers one action for raw states (N, 9)."""
+
+    ref: ModelRef
+    action: str
+    estimator: object
+    column: int = 0
+    """Output column of a multi-output model (the LMT) that gives `action`."""
+
+    @cached_property
+    def _tree(self):
+        raw_tree = getattr(self.estimator, "raw_tree_", None)
+        return raw_tree() if callable(raw_tree) else None
+
+    def predict(self, states: np.ndarray) -> np.ndarray:
+        """Normalized action (N,), clipped to [-1, 1] as the simulator does."""
+        if self._tree is not None:
+            prediction = self._tree.predict(states)[:, self.column]
+        else:
+            prediction = np.asarray(self.estimator.predict(states), dtype=float).reshape(len(states), -1)[:, self.column]
+        return np.clip(prediction, -1.0, 1.0)
+
+    def importance(self, states: np.ndarray) -> np.ndarray:
+        """Feature importance of each state in its leaf's linear model (thesis eq. 2.29), (N, 9).
+
+        `I_f = a_f x_f / sum_j |a_j x_j|` with a the raw-unit coefficients of the leaf the state
+        falls in; NaN where all a_j x_j are zero (a constant leaf) or the model has no linear leaves.
+        """
+        if self._tree is None:
+            return np.full(states.shape, np.nan)
+        contribution = self._tree.leaf_coefficients(states)[:, self.column, :] * states
+        total = np.abs(contribution).sum(axis=1, keepdims=True)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(total > 0, contribution / total, np.nan)
+
+
+class ModelLibrary:
+    """Loads each model file once and checks that it reads the simulator's nine states."""
+
+    def __init__(self, data_dir: Path) -> None:
+        self.data_dir = Path(data_dir)
+        self.refs = find_models(self.data_dir)
+        self._loaded: dict[Path, object] = {}
+
+    def available(self, kind: str, action: str) -> list[int]:
+        return [r.depth for r in self.refs if r.kind == kind and r.action == action]
+
+    def get(self, kind: str, action: str, depth: int | None = None) -> ActionModel:
+        """The model of `kind` driving `action` (depth for ORT and NNRT); errors list what exists."""
+        if kind not in MODEL_KINDS:
+            raise DockxaiError(f"unknown model kind '{kind}'; valid kinds: {', '.join(MODEL_KINDS)}")
+        if action not in ACTION_COLUMNS:
+            raise DockxaiError(f"unknown action '{action}'; valid actions: {', '.join(ACTION_COLUMNS)}")
+        if kind == "lmt":
+            refs = [r for r in self.refs if r.kind == "lmt"]
+            if not refs:
+                raise DockxaiError(f"no LMT in {self.data_dir / 'models'}; run `dockxai fit-lmt` first")
+            ref = refs[0]
+        else:
+            depths = self.available(kind, action)
+            if depth not in depths:
+                have = ", ".join(map(str, depths)) if depths else "none"
+                raise DockxaiError(f"no {kind.upper()} of depth {depth} for {action} (fitted depths: {have}); "
+                                   f"run `dockxai fit-{kind} --action {action}`")
+            ref = next(r for r in self.refs if r.kind == kind and r.action == action and r.depth == depth)
+        estimator = self._load(ref)
+        outputs = getattr(estimator, "output_names_", None)
+        column = list(outputs).index(action) if outputs and action in outputs else (ACTION_COLUMNS.index(action) if kind == "lmt" else 0)
+        return ActionModel(ref, action, estimator, column)
+
+    def _load(self, ref: ModelRef) -> object:
+        if ref.path not in self._loaded:
+            from dockxai.trees.export import load_model
+
+            try:
+                estimator = load_model(ref.path)
+            except ValueError as error:
+                raise DockxaiError(f"{error}; refit it with `dockxai fit-{ref.kind}`") from None
+            names = getattr(estimator, "feature_names_in_", None)
+            if names is not None and tuple(names) != STATE_COLUMNS:
+                raise DockxaiError(f"{ref.path} was trained on columns {', '.join(map(str, names))}, but the simulator "
+                                   f"gives {', '.join(STATE_COLUMNS)}; refit it on a dataset from `dockxai collect`")
+            if getattr(estimator, "n_features_in_", len(STATE_COLUMNS)) != len(STATE_COLUMNS):
+                raise DockxaiError(f"{ref.path} expects {estimator.n_features_in_} states, the simulator gives 9; refit it")
+            self._loaded[ref.path] = estimator
+        return self._loaded[ref.path]
+
+
+@dataclass
+class Configuration:
+    """Who drives each action: the agent, or a model (keyed by action name)."""
+
+    name: str
+    models: dict[str, ActionModel] = field(default_factory=dict)
+
+    @property
+    def replaced(self) -> str:
+        """The replaced actions: "none", "all" or e.g. "f3"."""
+        if not self.models:
+            return "none"
+        return "all" if len(self.models) == len(ACTION_COLUMNS) else ",".join(self.models)
+
+
+def parse_replacement(text: str, library: ModelLibrary, best_depths: Callable[[str, str], int]) -> Configuration:
+    """'f3=ort:8', 'all=ort:best', 'all=lmt', 'f1=nnrt:2,f2=lmt' -> a Configuration.
+
+    `best_depths(kind, action)` answers the depth that `best` stands for.
+    """
+    models: dict[str, ActionModel] = {}
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        match = re.fullmatch(r"(\w+)=(\w+)(?::(\w+))?", part)
+        if not match:
+            raise DockxaiError(f"--replace '{part}' is not ACTION=KIND[:DEPTH], e.g. f3=ort:8, all=ort:best, all=lmt")
+        target, kind, depth_text = match.groups()
+        actions = ACTION_COLUMNS if target == "all" else (target,)
+        if target != "all" and target not in ACTION_COLUMNS:
+            raise DockxaiError(f"unknown action '{target}' in --replace; valid: {', '.join(ACTION_COLUMNS)}, all")
+        if kind not in MODEL_KINDS:
+            raise DockxaiError(f"unknown model kind '{kind}' in --replace; valid kinds: {', '.join(MODEL_KINDS)}")
+        for action in actions:
+            depth = None
+            if kind != "lmt":
+                if depth_text is None:
+                    raise DockxaiError(f"--replace {part}: {kind} needs a depth, e.g. {target}={kind}:3 or {target}={kind}:best")
+                if depth_text == "best":
+                    depth = best_depths(kind, action)
+                elif depth_text.isdigit():
+                    depth = int(depth_text)
+                else:
+                    raise DockxaiError(f"--replace {part}: depth must be a number or 'best'")
+            models[action] = library.get(kind, action, depth)
+    return Configuration(text, models)
+
+
+class GroupedController:
+    """Drives consecutive groups of vessels, each group by one configuration.
+
+    The agent's actions are computed once for every vessel (they are also recorded beside the
+    controller's own), then each group's replaced actions are overwritten by its models.
+    """
+
+    def __init__(self, agent_act: Callable[[np.ndarray], np.ndarray], configurations: list[Configuration], group_size: int) -> None:
+        self.agent_act = agent_act
+        self.configurations = configurations
+        self.group_size = group_size
+        self.last_agent_actions: np.ndarray | None = None
+
+    def __call__(self, states: np.ndarray) -> np.ndarray:
+        agent_actions = self.agent_act(states)
+        self.last_agent_actions = agent_actions
+        actions = agent_actions.copy()
+        for g, configuration in enumerate(self.configurations):
+            rows = slice(g * self.group_size, (g + 1) * self.group_size)
+            for action, model in configuration.models.items():
+                actions[rows, ACTION_COLUMNS.index(action)] = model.predict(states[rows])
+        return actions
