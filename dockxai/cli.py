@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import typer
+from typer.exceptions import Abort, TyperException
 
 from dockxai import __version__
 from dockxai.errors import DockxaiError
@@ -248,10 +249,49 @@ def report(context: typer.Context) -> None:
 def main(argv: list[str] | None = None) -> None:
     """Console entry point: problems the user can fix print one line on stderr, no traceback."""
     try:
-        app(args=argv, prog_name="dockxai")
+        code = app(args=argv, prog_name="dockxai", standalone_mode=False)
+    except TyperException as error:  # bad usage: unknown option, value of the wrong type, ...
+        context = getattr(error, "ctx", None)
+        where = context.command_path if context else "dockxai"
+        _fail(f"{error.format_message().rstrip('.')}; see `{where} --help`", error.exit_code)
     except DockxaiError as error:
-        print(f"dockxai: error: {error}", file=sys.stderr)
-        sys.exit(1)
-    except KeyboardInterrupt:
-        print("dockxai: interrupted; no partial output was kept", file=sys.stderr)
-        sys.exit(130)
+        _fail(str(error), 1)
+    except (KeyboardInterrupt, Abort):
+        code = 130
+    if code == 130:
+        _fail("interrupted; no partial output was kept", 130)
+    sys.exit(code if isinstance(code, int) else 0)
+
+
+def _fail(message: str, code: int) -> None:
+    print(f"dockxai: error: {message}", file=sys.stderr)
+    sys.exit(code)
+
+
+@app.command("fit-ort")
+def fit_ort_command(
+    context: typer.Context,
+    action: str = typer.Option("f3", help="Action to imitate: f1 f2 f3 a1 a2, or all."),
+    max_depth: int = typer.Option(10, help="Fit one tree for every depth 1..max-depth (at most 20)."),
+    lambdas: str = typer.Option("1e-5,1e-4,5e-3,1e-3", help="Lasso weights tried at every depth (comma list)."),
+    restarts: int = typer.Option(4, help="Local-search restarts per fit."),
+    jobs: int = typer.Option(1, help="Fits run in parallel over this many processes."),
+) -> None:
+    """Optimal regression trees per depth; writes DATA_DIR/models/ort/ACTION/depth_D.json and metrics/ort_ACTION.parquet."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from dockxai.trees.ort_stage import fit_ort, parse_lambdas
+
+    options = settings(context)
+    logs = fit_ort(options.data_dir, action=action, max_depth=max_depth, lambdas=parse_lambdas(lambdas),
+                   restarts=restarts, jobs=jobs, seed=options.seed, quiet=options.quiet)
+    for name, log in logs.items():
+        table = Table(title=f"ORT {name}: best tree per depth (by validation R^2)")
+        for column in ("depth", "lambda", "cp", "leaves", "validation R^2", "test MAE", "test MSE", "test R^2", "fit s"):
+            table.add_column(column, justify="right")
+        for row in log[log["chosen"]].itertuples(index=False):
+            table.add_row(str(row.depth), f"{row.regression_lambda:g}", f"{row.cp:.3g}", str(row.n_leaves),
+                          f"{row.validation_r2:.4f}", f"{row.test_mae:.4f}", f"{row.test_mse:.4f}",
+                          f"{row.test_r2:.4f}", f"{log.loc[log['depth'] == row.depth, 'fit_seconds'].sum():.1f}")
+        Console().print(table)
