@@ -105,8 +105,9 @@ def simulate(
     steps: int = typer.Option(1000, help="Episode length (s)."),
     episodes: int = typer.Option(None, help="Run this many random starts instead of one pose."),
     phase: str = typer.Option("LP4", help="Learning phase whose starts --episodes draws."),
+    replace: str = typer.Option("", help="Trees that drive actions instead of the agent: f3=ort:8, all=ort:best, all=lmt, f1=nnrt:2."),
 ) -> None:
-    """Run the agent for one episode (trace + plots) or over many random starts (rates)."""
+    """Run the agent (or trees in its place) for one episode (trace + plots) or over many random starts."""
     from rich.console import Console
     from rich.table import Table
 
@@ -117,12 +118,23 @@ def simulate(
     options = settings(context)
     loaded = load_policy(agent)
     use_one_thread()
+    controller, label = loaded.policy.act, "agent"
+    if replace:
+        from functools import partial
+
+        from dockxai.evaluation.evaluate import best_depth
+        from dockxai.evaluation.models import GroupedController, ModelLibrary, parse_replacement
+
+        configuration = parse_replacement(replace, ModelLibrary(options.data_dir), partial(best_depth, options.data_dir))
+        controller, label = GroupedController(loaded.policy.act, [configuration], 1), configuration.name
     out_dir = options.data_dir / "simulate"
     table = Table(title="simulate")
     table.add_column("quantity")
     table.add_column("value", justify="right")
     if episodes is not None:
-        summary = simulate_episodes(loaded, loaded.policy.act, episodes, phase, steps, out_dir, seed=options.seed, quiet=options.quiet)
+        if replace:
+            controller = GroupedController(loaded.policy.act, [configuration], episodes)
+        summary = simulate_episodes(loaded, controller, episodes, phase, steps, out_dir, label=label, seed=options.seed, quiet=options.quiet)
         table.add_row("episodes", f"{episodes} ({phase}, {steps} s)")
         table.add_row("collided (95 % Wilson)", _rate(summary["collided"]))
         table.add_row("docked (95 % Wilson)", _rate(summary["docked"]))
@@ -130,7 +142,7 @@ def simulate(
         table.add_row("written", str(summary["path"]))
     else:
         start = _parse_numbers(pose, 6, "--pose") if pose else TABLE_4_1_POSE
-        result = simulate_pose(loaded, loaded.policy.act, start, steps, out_dir, seed=options.seed, quiet=options.quiet)
+        result = simulate_pose(loaded, controller, start, steps, out_dir, label=label, seed=options.seed, quiet=options.quiet)
         table.add_row("collided", str(result.collided))
         table.add_row("docked", str(result.docked))
         table.add_row("time to dock (s)", "-" if np.isnan(result.time_to_dock) else f"{result.time_to_dock:.0f}")

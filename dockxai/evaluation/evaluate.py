@@ -188,6 +188,23 @@ def scenario_traces(agent: AgentFile, configurations: list[Configuration], secon
     return pd.concat(frames, ignore_index=True)
 
 
+def best_depth(data_dir: Path, kind: str, action: str) -> int:
+    """The depth `best` stands for: evaluate's chosen ORT depth when there is one, else the fitted
+    depth with the best validation R^2 in the learner's search log."""
+    data_dir = Path(data_dir)
+    chosen_path = data_dir / OUTPUT_DIR / "chosen_depths.parquet"
+    if kind == "ort" and chosen_path.exists():
+        chosen = pd.read_parquet(chosen_path)
+        if action in set(chosen["action"]):
+            return int(chosen.loc[chosen["action"] == action, "depth"].iloc[0])
+    log_path = data_dir / "metrics" / f"{kind}_{action}.parquet"
+    if not log_path.exists():
+        raise DockxaiError(f"no {kind.upper()} search log for {action} at {log_path}; run `dockxai fit-{kind} --action {action}`")
+    log = pd.read_parquet(log_path)
+    log = log[log["chosen"]] if "chosen" in log.columns else log
+    return int(log.sort_values(["validation_r2", "depth"], ascending=[False, True])["depth"].iloc[0])
+
+
 @dataclass
 class EvaluateSummary:
     closed_loop: pd.DataFrame

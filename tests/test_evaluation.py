@@ -1,0 +1,152 @@
+"""The closed-loop engine, configurations of trees and agent, rates and importances."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from scipy.stats import binomtest
+
+from dockxai import ACTION_COLUMNS, STATE_COLUMNS
+from dockxai.agent.policy import DockingPolicy, PolicyArchitecture, load_policy, save_policy
+from dockxai.dataset.collect import CollectConfig, collect
+from dockxai.errors import DockxaiError
+from dockxai.evaluation.evaluate import EvaluateConfig, closed_loop, evaluate
+from dockxai.evaluation.metrics import wilson_interval
+from dockxai.evaluation.models import ActionModel, Configuration, GroupedController, ModelLibrary, ModelRef, parse_replacement
+from dockxai.simulation.phases import start_region
+from dockxai.simulation.rollout import rollout
+from dockxai.trees.export import save_model
+from dockxai.trees.lmt import LinearModelTreeRegressor
+from dockxai.trees.structure import LEAF, TreeArrays
+
+
+@pytest.fixture(scope="module")
+def agent(tmp_path_factory):
+    torch.manual_seed(1)
+    policy = DockingPolicy(PolicyArchitecture(hidden=(32, 32)))
+    policy.observation_std.fill_(50.0)
+    return load_policy(save_policy(policy, tmp_path_factory.mktemp("agent") / "agent.pt", {}))
+
+
+@pytest.fixture(scope="module")
+def data_dir(agent, tmp_path_factory):
+    """A tiny study: a dataset from the test agent and an LMT fitted on it."""
+    directory = tmp_path_factory.mktemp("data")
+    collect(agent, CollectConfig(episodes=12, seconds=80), directory, quiet=True)
+    episodes = pd.read_parquet(directory / "episodes.parquet")
+    train = episodes[episodes["split"] == "train"]
+    model = LinearModelTreeRegressor(max_leaves=8, min_samples_leaf=20, random_state=0)
+    model.fit(train[list(STATE_COLUMNS)], train[list(ACTION_COLUMNS)])
+    save_model(model, directory / "models" / "lmt.json", provenance={})
+    return directory
+
+
+class AgentEcho:
+    """A 'model' that answers the agent's own action: replacing with it must change nothing."""
+
+    def __init__(self, agent, column):
+        self.agent, self.column = agent, column
+
+    def predict(self, states):
+        return self.agent.policy.act(states)[:, self.column]
+
+
+def starts(n, seed=3):
+    return start_region("LP4").sample(np.random.default_rng(seed), n)
+
+
+def test_agent_configuration_reproduces_the_agents_own_episodes(agent):
+    eta, nu, target = starts(6)
+    alone = rollout(agent.policy.act, eta, nu, target, 150)
+    grouped = rollout(GroupedController(agent.policy.act, [Configuration("agent")], 6), eta, nu, target, 150)
+    np.testing.assert_array_equal(alone.states, grouped.states)
+    np.testing.assert_array_equal(alone.actions, grouped.actions)
+    np.testing.assert_array_equal(alone.collided, grouped.collided)
+
+
+def test_a_model_echoing_the_agent_gives_the_agents_rates(agent):
+    eta, nu, target = starts(40, seed=8)
+    ref = ModelRef("ort", "f3", 1, None)
+    echo = Configuration("echo", {a: ActionModel(ref, a, AgentEcho(agent, j)) for j, a in enumerate(ACTION_COLUMNS)})
+    results = closed_loop(agent, [Configuration("agent"), echo], eta, nu, target, 200, quiet=True, description="test")
+    assert results.loc[0, "collisions"] == results.loc[1, "collisions"]
+    assert results.loc[0, "docked_rate"] == results.loc[1, "docked_rate"]
+    assert results.loc[0, "collisions"] > 0  # a random policy hits the quay: the comparison means something
+
+
+@pytest.mark.parametrize(("successes", "trials"), [(2, 100), (0, 100), (13, 100), (950, 1000), (7, 7)])
+def test_wilson_interval_matches_scipy(successes, trials):
+    reference = binomtest(successes, trials).proportion_ci(confidence_level=0.95, method="wilson")
+    np.testing.assert_allclose(wilson_interval(successes, trials), (reference.low, reference.high), atol=1e-12)
+
+
+def hand_made_tree() -> TreeArrays:
+    """One split on u at 0.5; leaf 1 is linear in x_tilde and d_obs, leaf 2 is constant."""
+    coef = np.zeros((3, 1, 9))
+    coef[1, 0, 0], coef[1, 0, 6] = 0.02, -0.5
+    return TreeArrays(
+        children_left=np.array([1, LEAF, LEAF]), children_right=np.array([2, LEAF, LEAF]),
+        feature=np.array([3, LEAF, LEAF]), threshold=np.array([0.5, np.nan, np.nan]),
+        intercept=np.array([[0.0], [0.1], [0.3]]), coef=coef, n_node_samples=np.array([10, 6, 4]),
+    )
+
+
+class TreeModel:
+    def __init__(self, tree):
+        self.tree = tree
+
+    def raw_tree_(self):
+        return self.tree
+
+
+def test_importance_of_a_hand_made_leaf_is_equation_2_29():
+    model = ActionModel(ModelRef("ort", "f3", 1, None), "f3", TreeModel(hand_made_tree()))
+    state = np.array([[30.0, 4.0, 0.0, 0.2, 0.0, 0.0, 12.0, 1.0, 0.1], [30.0, 4.0, 0.0, 0.9, 0.0, 0.0, 12.0, 1.0, 0.1]])
+    importance = model.importance(state)
+    x_term, d_term = 0.02 * 30.0, -0.5 * 12.0  # a_f x_f by hand
+    expected = np.zeros(9)
+    expected[0], expected[6] = x_term / (abs(x_term) + abs(d_term)), d_term / (abs(x_term) + abs(d_term))
+    np.testing.assert_allclose(importance[0], expected)
+    assert np.isnan(importance[1]).all()  # constant leaf: importance undefined, a gap in the plot
+    np.testing.assert_allclose(model.predict(state), np.clip([0.1 + x_term + d_term, 0.3], -1, 1))
+
+
+def test_replacement_errors_list_what_exists(data_dir):
+    library = ModelLibrary(data_dir)
+    with pytest.raises(DockxaiError, match=r"no ORT of depth 99 for f3 \(fitted depths: none\)"):
+        parse_replacement("f3=ort:99", library, lambda kind, action: 1)
+    with pytest.raises(DockxaiError, match="unknown model kind 'cart'.*lmt, ort, nnrt"):
+        parse_replacement("f3=cart:2", library, lambda kind, action: 1)
+    with pytest.raises(DockxaiError, match="unknown action 'f6'"):
+        parse_replacement("f6=lmt", library, lambda kind, action: 1)
+    configuration = parse_replacement("all=lmt", library, lambda kind, action: 1)
+    assert set(configuration.models) == set(ACTION_COLUMNS) and configuration.replaced == "all"
+
+
+def test_models_of_other_columns_are_refused(data_dir, tmp_path):
+    episodes = pd.read_parquet(data_dir / "episodes.parquet")
+    renamed = episodes[list(STATE_COLUMNS)].rename(columns={"d_obs": "distance"})
+    model = LinearModelTreeRegressor(max_leaves=2, min_samples_leaf=20).fit(renamed, episodes[list(ACTION_COLUMNS)])
+    save_model(model, tmp_path / "models" / "lmt.json", provenance={})
+    with pytest.raises(DockxaiError, match="trained on columns .*distance.*refit"):
+        ModelLibrary(tmp_path).get("lmt", "f1")
+
+
+def test_evaluate_writes_every_table(agent, data_dir):
+    summary = evaluate(agent, data_dir, EvaluateConfig(episodes=6, seconds=60), quiet=True)
+    names = list(summary.closed_loop["configuration"])
+    assert names == ["agent", "lmt:f1", "lmt:f2", "lmt:f3", "lmt:a1", "lmt:a2", "lmt:all"]
+    offline = summary.offline
+    assert set(offline["action"]) == {*ACTION_COLUMNS, "all"}
+    traces = pd.read_parquet(data_dir / "evaluation" / "scenarios.parquet")
+    assert list(traces["configuration"].unique()) == ["agent", "lmt:all"]
+    lmt_trace = traces[traces["configuration"] == "lmt:all"]
+    importance = lmt_trace[[f"importance_f1_{s}" for s in STATE_COLUMNS]].to_numpy()[:-1]
+    defined = ~np.isnan(importance).all(axis=1)
+    np.testing.assert_allclose(np.abs(importance[defined]).sum(axis=1), 1.0)
+    only = evaluate(agent, data_dir, EvaluateConfig(episodes=4, seconds=30, only=("lmt:f*",)), quiet=True)
+    assert list(only.closed_loop["configuration"]) == ["lmt:f1", "lmt:f2", "lmt:f3"]
+    with pytest.raises(DockxaiError, match="matches no configuration"):
+        evaluate(agent, data_dir, EvaluateConfig(episodes=4, seconds=30, only=("ort:a9:*",)), quiet=True)
