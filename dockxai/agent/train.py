@@ -85,9 +85,12 @@ class TrainConfig:
     activation: str = "relu"
     """Hidden activation, "relu" (the thesis) or "tanh" (the original code)."""
     hidden: tuple[int, ...] = (400, 400)
-    reward: RewardConfig = field(default_factory=lambda: RewardConfig(collision_penalty=100.0, progress_weight=0.2, action_change_weight=0.1))
-    """Training reward: the original terms with a lighter collision penalty and progress shaping."""
-    evaluation_episodes: int = 100
+    reward: RewardConfig = field(default_factory=lambda: RewardConfig(
+        collision_penalty=300.0, progress_weight=0.2, action_change_weight=0.1, obstacle_weight=8.0))
+    """Training reward: the original terms with progress shaping, a lighter collision penalty and
+    a stronger shore penalty, which makes the best place to rest some 2 m off the berth on the
+    water side (still docked) instead of 1.35 m from the quay."""
+    evaluation_episodes: int = 200
     """Fixed starts on which the deterministic policy is tried after each chunk."""
     chunk_steps: int = 200_000
     """Vessel-steps between promotion checks."""
@@ -126,6 +129,8 @@ class Progress:
     wall_seconds: float = 0.0
     log: list[dict[str, Any]] = field(default_factory=list)
     promoted: list[dict[str, Any]] = field(default_factory=list)
+    best: dict[str, Any] | None = None
+    """Evaluation of the best policy seen on the final region (exported instead of the last one)."""
 
 
 def phase_region(plan: PhasePlan, widening: int) -> StartRegion:
@@ -172,10 +177,12 @@ def evaluate_policy(policy: DockingPolicy, region: StartRegion, episodes: int, s
     return {"docked": float(result.docked.mean()), "collided": float(result.collided.mean())}
 
 
-def save_checkpoint(path: Path, model: PPO, config: TrainConfig, progress: Progress) -> None:
+def save_checkpoint(path: Path, model: PPO, config: TrainConfig, progress: Progress,
+                    best_policy: dict[str, torch.Tensor] | None) -> None:
     """Plain tensors and JSON only: loadable with torch.load(weights_only=True)."""
     venv: VecNormalize = model.get_env()
     document = {
+        "best_policy": best_policy,
         "format": CHECKPOINT_FORMAT,
         "config": json.dumps(config.to_dict()),
         "progress": json.dumps(asdict(progress)),
@@ -264,6 +271,7 @@ def train(
         document = load_checkpoint(warm_start)[0]
     if document is not None:
         restore(model, document)
+    best_policy = document.get("best_policy") if resume and document is not None else None
     last_save = time.monotonic()
     started = time.monotonic() - progress.wall_seconds
     with progress_bar(quiet=quiet) as bar:
@@ -280,9 +288,13 @@ def train(
                 progress.phase_steps += done
                 progress.total_steps += done
                 progress.wall_seconds = time.monotonic() - started
-                scores = evaluate_policy(exported_policy(model, config), region, config.evaluation_episodes,
-                                         plan.episode_seconds, seed=config.seed + 1000 + progress.total_steps)
+                policy = exported_policy(model, config)
+                scores = evaluate_policy(policy, region, config.evaluation_episodes, plan.episode_seconds, seed=config.seed + 1000)
                 progress.log.append(_log_row(model, plan, progress, scores))
+                final_region = progress.phase == len(config.plan) - 1 and progress.widening == len(plan.widening) - 1
+                if final_region and (progress.best is None or _score(scores) > _score(progress.best)):
+                    progress.best = {"total_steps": progress.total_steps, **scores}
+                    best_policy = {k: v.clone() for k, v in policy.state_dict().items()}
                 promoted = scores["docked"] >= plan.promote_docked and scores["collided"] <= plan.promote_collisions
                 if promoted:
                     progress.promoted.append({"phase": plan.name, "fraction": plan.widening[progress.widening],
@@ -294,17 +306,22 @@ def train(
                     else:
                         break
                 if time.monotonic() - last_save > 60 * config.checkpoint_minutes:
-                    save_checkpoint(checkpoint, model, config, progress)
+                    save_checkpoint(checkpoint, model, config, progress, best_policy)
                     last_save = time.monotonic()
             bar.update(task, completed=plan.steps)
             progress.phase += 1
             progress.widening = 0
             progress.phase_steps = 0
-            save_checkpoint(checkpoint, model, config, progress)
+            save_checkpoint(checkpoint, model, config, progress, best_policy)
             last_save = time.monotonic()
     progress.wall_seconds = time.monotonic() - started
-    save_checkpoint(checkpoint, model, config, progress)
-    return export(model, config, progress, out_dir)
+    save_checkpoint(checkpoint, model, config, progress, best_policy)
+    return export(model, config, progress, out_dir, best_policy)
+
+
+def _score(scores: dict[str, float]) -> float:
+    """Ranks policies: a collision costs three dockings."""
+    return scores["docked"] - 3.0 * scores["collided"]
 
 
 def _log_row(model: PPO, plan: PhasePlan, progress: Progress, scores: dict[str, float]) -> dict[str, Any]:
@@ -323,17 +340,22 @@ def _log_row(model: PPO, plan: PhasePlan, progress: Progress, scores: dict[str, 
     }
 
 
-def export(model: PPO, config: TrainConfig, progress: Progress, out_dir: Path) -> Path:
-    """Write the agent file and the training log."""
+def export(model: PPO, config: TrainConfig, progress: Progress, out_dir: Path,
+           best_policy: dict[str, torch.Tensor] | None = None) -> Path:
+    """Write the agent file (the best policy on the final region, else the last) and the training log."""
+    policy = exported_policy(model, config)
+    if best_policy is not None:
+        policy.load_state_dict(best_policy)
     metadata = {
         "trained_with": "dockxai train-agent (Stable-Baselines3 PPO)",
         "config": config.to_dict(),
         "total_steps": progress.total_steps,
         "wall_seconds": round(progress.wall_seconds, 1),
         "promoted": progress.promoted,
+        "exported": progress.best or {"total_steps": progress.total_steps, "note": "last policy"},
         "provenance": provenance("train-agent", parameters=config.to_dict(), seed=config.seed),
     }
-    agent_path = save_policy(exported_policy(model, config), out_dir / "agent.pt", metadata)
+    agent_path = save_policy(policy, out_dir / "agent.pt", metadata)
     log = pd.DataFrame(progress.log)
     write_table(log, out_dir / "training_log.parquet", provenance("train-agent", parameters={"rows": len(log)}, seed=config.seed))
     return agent_path
