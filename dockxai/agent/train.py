@@ -53,13 +53,19 @@ class PhasePlan:
     """Least deterministic docking rate on the evaluation starts for promotion."""
     promote_collisions: float = 0.03
     """Greatest deterministic collision rate for promotion."""
+    stop_when_promoted: bool = True
+    """End the phase once promoted on its full region; else train to the budget (the best
+    policy on the full region of the last phase is the one exported)."""
+    final_learning_rate: float | None = None
+    """Adam step size on the phase's full region; None keeps the run's `learning_rate`."""
 
 
 DEFAULT_PLAN = (
     PhasePlan("LP1", 1_500_000, 300, widening=(0.5, 1.0), promote_collisions=0.01),
     PhasePlan("LP2", 3_000_000, 400, widening=(0.3, 0.6, 1.0)),
-    PhasePlan("LP3", 1_500_000, 700, promote_collisions=0.02),
-    PhasePlan("LP4", 6_000_000, 800, widening=(0.6, 1.0), promote_docked=0.95, promote_collisions=0.01),
+    PhasePlan("LP3", 1_000_000, 700, promote_collisions=0.02),
+    PhasePlan("LP4", 6_000_000, 800, widening=(0.5, 0.75, 1.0), promote_docked=0.92, promote_collisions=0.03,
+              stop_when_promoted=False, final_learning_rate=1e-4),
 )
 
 
@@ -279,6 +285,7 @@ def train(
             plan = config.plan[progress.phase]
             region = phase_region(plan, progress.widening)
             model.get_env().venv.set_region(region, plan.episode_seconds)
+            _set_learning_rate(model, config, plan, progress.widening)
             task = bar.add_task(f"training {plan.name}", total=plan.steps, completed=progress.phase_steps, status="")
             while progress.phase_steps < plan.steps:
                 chunk = min(config.chunk_steps, plan.steps - progress.phase_steps)
@@ -303,7 +310,8 @@ def train(
                         progress.widening += 1
                         region = phase_region(plan, progress.widening)
                         model.get_env().venv.set_region(region, plan.episode_seconds)
-                    else:
+                        _set_learning_rate(model, config, plan, progress.widening)
+                    elif plan.stop_when_promoted:
                         break
                 if time.monotonic() - last_save > 60 * config.checkpoint_minutes:
                     save_checkpoint(checkpoint, model, config, progress, best_policy)
@@ -317,6 +325,12 @@ def train(
     progress.wall_seconds = time.monotonic() - started
     save_checkpoint(checkpoint, model, config, progress, best_policy)
     return export(model, config, progress, out_dir, best_policy)
+
+
+def _set_learning_rate(model: PPO, config: TrainConfig, plan: PhasePlan, widening: int) -> None:
+    full_region = widening == len(plan.widening) - 1
+    model.learning_rate = plan.final_learning_rate if full_region and plan.final_learning_rate else config.learning_rate
+    model._setup_lr_schedule()  # SB3 reads the step size from this schedule at every update
 
 
 def _score(scores: dict[str, float]) -> float:
