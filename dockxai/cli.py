@@ -54,13 +54,14 @@ def main_options(
     context.obj = Settings(data_dir=data_dir, seed=seed, quiet=quiet)
 
 
-def _parse_numbers(text: str, count: int, option: str) -> tuple[float, ...]:
+def _parse_numbers(text: str, names: str, option: str) -> tuple[float, ...]:
+    count = len(names.split(","))
     try:
         values = tuple(float(v) for v in text.split(","))
     except ValueError:
-        raise DockxaiError(f"{option} needs {count} comma-separated numbers, got '{text}'") from None
+        values = ()
     if len(values) != count:
-        raise DockxaiError(f"{option} needs {count} comma-separated numbers, got {len(values)}")
+        raise DockxaiError(f"{option} needs {count} comma-separated numbers {names}, got '{text}'")
     return values
 
 
@@ -141,7 +142,7 @@ def simulate(
         table.add_row("mean time to dock (s)", f"{summary['mean_time_to_dock']:.0f}")
         table.add_row("written", str(summary["path"]))
     else:
-        start = _parse_numbers(pose, 6, "--pose") if pose else TABLE_4_1_POSE
+        start = _parse_numbers(pose, "x,y,psi,u,v,r", "--pose") if pose else TABLE_4_1_POSE
         result = simulate_pose(loaded, controller, start, steps, out_dir, label=label, seed=options.seed, quiet=options.quiet)
         table.add_row("collided", str(result.collided))
         table.add_row("docked", str(result.docked))
@@ -306,4 +307,36 @@ def fit_ort_command(
             table.add_row(str(row.depth), f"{row.regression_lambda:g}", f"{row.cp:.3g}", str(row.n_leaves),
                           f"{row.validation_r2:.4f}", f"{row.test_mae:.4f}", f"{row.test_mse:.4f}",
                           f"{row.test_r2:.4f}", f"{log.loc[log['depth'] == row.depth, 'fit_seconds'].sum():.1f}")
+        Console().print(table)
+
+
+@app.command("fit-nnrt")
+def fit_nnrt_command(
+    context: typer.Context,
+    action: str = typer.Option("f3", help="Action to imitate: f1 f2 f3 a1 a2, or all."),
+    max_depth: int = typer.Option(4, help="Fit one tree for every depth 1..max-depth (at most 8: cost grows as 4^depth)."),
+    lambdas: str = typer.Option("1e-6,1e-4,1e-3", help="Ridge weights tried at every depth (comma list)."),
+    inits: int = typer.Option(50, help="Random restarts per fit (thesis Table 3.5: 50)."),
+    routing_steps: int = typer.Option(200, help="Soft-routing annealing steps per restart; 0 for hard routing only."),
+    max_epochs: int = typer.Option(100, help="Most full-batch epochs after the annealing (early stopping on validation)."),
+) -> None:
+    """Near-optimal nonlinear regression trees per depth; writes DATA_DIR/models/nnrt/ACTION/depth_D.json,
+    metrics/nnrt_ACTION.parquet and the loss curves metrics/nnrt_ACTION_loss.parquet."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from dockxai.trees.nnrt_stage import fit_nnrt, parse_lambdas
+
+    options = settings(context)
+    tables = fit_nnrt(options.data_dir, action=action, max_depth=max_depth, lambdas=parse_lambdas(lambdas),
+                      n_inits=inits, routing_steps=routing_steps, max_epochs=max_epochs, seed=options.seed,
+                      quiet=options.quiet)
+    for name, metrics in tables.items():
+        table = Table(title=f"NNRT {name}: best tree per depth (by validation R^2)")
+        for column in ("depth", "lambda", "epochs", "validation R^2", "test MAE", "test MSE", "test R^2", "fit s"):
+            table.add_column(column, justify="right")
+        for row in metrics[metrics["chosen"]].itertuples(index=False):
+            table.add_row(str(row.depth), f"{row.regression_lambda:g}", str(row.epochs), f"{row.validation_r2:.4f}",
+                          f"{row.test_mae:.4f}", f"{row.test_mse:.4f}", f"{row.test_r2:.4f}",
+                          f"{metrics.loc[metrics['depth'] == row.depth, 'fit_seconds'].sum():.1f}")
         Console().print(table)

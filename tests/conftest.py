@@ -25,3 +25,23 @@ def recorded_run() -> tuple[pd.DataFrame, pd.DataFrame]:
     trajectory = pd.read_csv(reference_file("original-lp4-run", "trajectory.csv"))
     actions = pd.read_csv(reference_file("original-lp4-run", "actions.csv"))
     return trajectory, actions
+
+
+@pytest.fixture
+def run_cli(capsys, monkeypatch):
+    """Run `dockxai ARGS` in this process from a folder; returns (exit code, stdout, stderr)."""
+    from dockxai.cli import main
+
+    def run(*arguments: str, cwd: Path | None = None) -> tuple[int, str, str]:
+        if cwd is not None:
+            monkeypatch.chdir(cwd)
+        capsys.readouterr()
+        try:
+            main(list(arguments))
+            code = 0
+        except SystemExit as exit_:
+            code = exit_.code if isinstance(exit_.code, int) else 1
+        captured = capsys.readouterr()
+        return code, captured.out, captured.err
+
+    return run

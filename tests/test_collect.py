@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import io
-import subprocess
-import sys
 
 import numpy as np
 import pyarrow as pa
@@ -113,10 +111,9 @@ def test_split_parsing_and_assignment():
         (["collect", "--phase", "LP7"], "unknown phase"),
     ],
 )
-def test_bad_input_is_one_line_and_writes_nothing(tmp_path, arguments, message):
-    result = subprocess.run([sys.executable, "-m", "dockxai", "--data-dir", str(tmp_path), *arguments],
-                            capture_output=True, text=True, cwd=tmp_path)
-    assert result.returncode != 0
-    assert message in result.stderr and "Traceback" not in result.stderr
-    assert len(result.stderr.strip().splitlines()) == 1
+def test_bad_input_is_one_line_and_writes_nothing(tmp_path, run_cli, arguments, message):
+    code, _, stderr = run_cli("--data-dir", str(tmp_path), *arguments, cwd=tmp_path)
+    assert code != 0
+    assert message in stderr and "Traceback" not in stderr
+    assert len(stderr.strip().splitlines()) == 1
     assert not (tmp_path / "episodes.parquet").exists()
