@@ -22,7 +22,7 @@ NNRT := $(foreach a,$(ACTIONS),$(DATA)/metrics/nnrt_$(a).parquet)
 EVALUATION := $(DATA)/evaluation/closed_loop.parquet
 REPORT := $(DATA)/report/index.html
 
-.PHONY: install test bench all agent clean
+.PHONY: install test bench all agent docs clean
 
 install: $(STAMP)
 
@@ -65,6 +65,9 @@ $(REPORT): $(EVALUATION) | $(STAMP)
 agent: $(STAMP)
 	$(DOCKXAI) train-agent --out $(DATA)/agent
 	cp $(DATA)/agent/agent.pt $(AGENT)
+
+docs: $(STAMP)
+	$(BIN)/python docs/generate_cli_reference.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache build *.egg-info
