@@ -3,10 +3,14 @@
 Frames: the harbour (NED) frame has x north and y east (m), heading psi from north towards
 east (rad). The body frame has x forward and y to starboard; body velocities nu = (u, v, r)
 are surge (m/s), sway (m/s) and yaw rate (rad/s). Forces are in N, moments in N m.
+
+The functions are numpy code compiled by numba: a single vessel's step is dominated by the
+per-call cost of numpy's small-array operations, which compilation removes.
 """
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 MASS = 1000.0 * np.array(
@@ -47,16 +51,19 @@ TIME_STEP = 1.0
 """Integration step h (s); the action is held over the step."""
 
 
+@numba.njit(cache=True)
 def physical_actions(normalized: np.ndarray) -> np.ndarray:
     """Map normalized actions in [-1, 1] to (f1, f2, f3) in kN and (a1, a2) in rad, clipped."""
     return np.clip(normalized * THRUST_SCALE + THRUST_OFFSET, ACTION_LOW, ACTION_HIGH)
 
 
+@numba.njit(cache=True)
 def normalized_actions(physical: np.ndarray) -> np.ndarray:
     """Inverse of `physical_actions`: kN and rad back to [-1, 1]."""
     return np.clip((physical - THRUST_OFFSET) / THRUST_SCALE, -1.0, 1.0)
 
 
+@numba.njit(cache=True)
 def generalized_forces(physical: np.ndarray) -> np.ndarray:
     """Thruster forces tau = (X, Y, N) in the body frame (N, N, N m) from (N, 5) physical actions."""
     thrust = physical[:, :3] * 1000.0  # kN to N
@@ -71,11 +78,13 @@ def generalized_forces(physical: np.ndarray) -> np.ndarray:
     return tau
 
 
+@numba.njit(cache=True)
 def wrap_angle(angle: np.ndarray) -> np.ndarray:
     """Smallest signed angle: wrap to [-pi, pi) (rad)."""
     return (angle + np.pi) % (2.0 * np.pi) - np.pi
 
 
+@numba.njit(cache=True)
 def euler_step(eta: np.ndarray, nu: np.ndarray, tau: np.ndarray, dt: float = TIME_STEP):
     """One forward-Euler step of the linear model for (N, 3) arrays.
 
