@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from dockxai.simulation.harbour import Harbour, observe
@@ -134,15 +135,27 @@ class DockingCore:
         return StepResult(observation, reward, self.on_land.copy())
 
     def _reward(self, observation: np.ndarray, actions: np.ndarray, distance_before: np.ndarray) -> np.ndarray:
-        config = self.reward
-        distance = self.distance_to_berth()
-        psi_tilde, d_obs = observation[:, 8], observation[:, 6]
-        reward = config.berth_weight * np.exp(-(distance**2) / (2 * config.berth_sigma**2))
-        heading = config.heading_weight * np.exp(-(psi_tilde**2) / (2 * config.heading_sigma**2))
-        reward += np.where(distance < config.heading_radius, heading, 0.0)
-        reward -= config.obstacle_weight * np.exp(-(d_obs**2) / 2)
-        reward -= config.action_change_weight * np.abs(actions - self.previous_action).sum(axis=1)
-        reward += config.progress_weight * (distance_before - distance)
-        if config.docked_bonus:
-            reward += config.docked_bonus * self.criterion.holds(self.eta, self.nu, self.berth)
-        return np.where(self.on_land, reward - config.collision_penalty, reward)
+        c = self.reward
+        reward = _reward_terms(
+            self.distance_to_berth(), distance_before, observation, actions, self.previous_action, self.on_land,
+            c.berth_weight, c.berth_sigma, c.heading_weight, c.heading_sigma, c.heading_radius, c.obstacle_weight,
+            c.action_change_weight, c.collision_penalty, c.progress_weight,
+        )
+        if c.docked_bonus:
+            reward += c.docked_bonus * self.criterion.holds(self.eta, self.nu, self.berth)
+        return reward
+
+
+@numba.njit(cache=True)
+def _reward_terms(distance, distance_before, observation, actions, previous_action, on_land, berth_weight,
+                  berth_sigma, heading_weight, heading_sigma, heading_radius, obstacle_weight,
+                  action_change_weight, collision_penalty, progress_weight):
+    """The terms of `RewardConfig`, compiled: per vessel, in the order the fields are documented."""
+    psi_tilde, d_obs = observation[:, 8], observation[:, 6]
+    reward = berth_weight * np.exp(-(distance**2) / (2 * berth_sigma**2))
+    heading = heading_weight * np.exp(-(psi_tilde**2) / (2 * heading_sigma**2))
+    reward += np.where(distance < heading_radius, heading, 0.0)
+    reward -= obstacle_weight * np.exp(-(d_obs**2) / 2)
+    reward -= action_change_weight * np.abs(actions - previous_action).sum(axis=1)
+    reward += progress_weight * (distance_before - distance)
+    return np.where(on_land, reward - collision_penalty, reward)

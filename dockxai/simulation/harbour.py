@@ -60,11 +60,7 @@ class Harbour:
 
     def hull_corners(self, eta: np.ndarray) -> np.ndarray:
         """Hull corners in the harbour frame, (N, n_hull, 2) from poses eta (N, 3)."""
-        cos_psi, sin_psi = np.cos(eta[:, 2])[:, None], np.sin(eta[:, 2])[:, None]
-        bx, by = self.hull[:, 0], self.hull[:, 1]
-        x = eta[:, 0:1] + cos_psi * bx - sin_psi * by
-        y = eta[:, 1:2] + sin_psi * bx + cos_psi * by
-        return np.stack([x, y], axis=-1)
+        return _hull_corners(np.ascontiguousarray(eta, dtype=float), self.hull)
 
     def on_land(self, eta: np.ndarray, corners: np.ndarray | None = None) -> np.ndarray:
         """True where any hull corner lies outside the water (or on its edge), (N,) bool.
@@ -73,8 +69,7 @@ class Harbour:
         is inside: testing the corners is exact. `corners` may pass `hull_corners(eta)` along.
         """
         corners = self.hull_corners(eta) if corners is None else corners
-        outside = corners @ self._water_normal.T >= self._water_offset  # (N, n_hull, n_edges)
-        return outside.reshape(len(corners), -1).any(axis=1)
+        return _any_outside(corners, self._water_normal, self._water_offset)
 
     def nearest_obstacle(self, eta: np.ndarray, corners: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(d_obs, psi_tilde_obs) for poses eta (N, 3).
@@ -94,6 +89,30 @@ class Harbour:
     def contains(self, points: np.ndarray) -> np.ndarray:
         """True where (N, 2) points lie strictly inside the water."""
         return (points @ self._water_normal.T < self._water_offset).all(axis=-1)
+
+
+# Compiled kernels: a single vessel's step is otherwise dominated by the per-call cost of numpy's
+# small-array operations.
+
+
+@numba.njit(cache=True)
+def _hull_corners(eta, hull):
+    cos_psi, sin_psi = np.cos(eta[:, 2:3]), np.sin(eta[:, 2:3])
+    corners = np.empty((eta.shape[0], hull.shape[0], 2))
+    corners[:, :, 0] = eta[:, 0:1] + cos_psi * hull[:, 0] - sin_psi * hull[:, 1]
+    corners[:, :, 1] = eta[:, 1:2] + sin_psi * hull[:, 0] + cos_psi * hull[:, 1]
+    return corners
+
+
+@numba.njit(cache=True)
+def _any_outside(corners, normal, offset):
+    outside = np.zeros(corners.shape[0], dtype=np.bool_)
+    for i in range(corners.shape[0]):
+        for h in range(corners.shape[1]):
+            for e in range(normal.shape[0]):
+                if corners[i, h, 0] * normal[e, 0] + corners[i, h, 1] * normal[e, 1] >= offset[e]:
+                    outside[i] = True
+    return outside
 
 
 @numba.njit(cache=True)
@@ -143,14 +162,22 @@ def observe(
     velocities; d_obs (m) and psi_tilde_obs (rad) as `Harbour.nearest_obstacle`;
     `psi_tilde = ssa(psi - psi_berth)` (rad). `corners` may pass `hull_corners(eta)` along.
     """
-    berth = np.broadcast_to(berth, eta.shape)
+    berth = np.ascontiguousarray(np.broadcast_to(berth, eta.shape), dtype=float)
+    d_obs, psi_tilde_obs = harbour.nearest_obstacle(eta, corners)
+    return _states(np.ascontiguousarray(eta, dtype=float), np.ascontiguousarray(nu, dtype=float), berth,
+                   np.asarray(on_land, dtype=np.bool_), d_obs, psi_tilde_obs)
+
+
+@numba.njit(cache=True)
+def _states(eta, nu, berth, on_land, d_obs, psi_tilde_obs):
     cos_psi, sin_psi = np.cos(eta[:, 2]), np.sin(eta[:, 2])
     dx, dy = berth[:, 0] - eta[:, 0], berth[:, 1] - eta[:, 1]
-    states = np.empty((len(eta), 9))
+    states = np.empty((eta.shape[0], 9))
     states[:, 0] = cos_psi * dx + sin_psi * dy
     states[:, 1] = cos_psi * dy - sin_psi * dx
     states[:, 2] = on_land
     states[:, 3:6] = nu
-    states[:, 6], states[:, 7] = harbour.nearest_obstacle(eta, corners)
+    states[:, 6] = d_obs
+    states[:, 7] = psi_tilde_obs
     states[:, 8] = wrap_angle(eta[:, 2] - berth[:, 2])
     return states
