@@ -14,6 +14,7 @@ from functools import cached_property
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from dockxai import ACTION_COLUMNS, STATE_COLUMNS
 from dockxai.errors import DockxaiError
@@ -78,7 +79,9 @@ class ActionModel:
         if self._tree is not None:
             prediction = self._tree.predict(states)[:, self.column]
         else:
-            prediction = np.asarray(self.estimator.predict(states), dtype=float).reshape(len(states), -1)[:, self.column]
+            names = getattr(self.estimator, "feature_names_in_", None)
+            inputs = pd.DataFrame(states, columns=list(names)) if names is not None else states
+            prediction = np.asarray(self.estimator.predict(inputs), dtype=float).reshape(len(states), -1)[:, self.column]
         return np.clip(prediction, -1.0, 1.0)
 
     def importance(self, states: np.ndarray) -> np.ndarray:
