@@ -288,7 +288,7 @@ def fit_ort_command(
     max_depth: int = typer.Option(10, help="Fit one tree for every depth 1..max-depth (at most 20)."),
     lambdas: str = typer.Option("1e-5,1e-4,5e-3,1e-3", help="Lasso weights tried at every depth (comma list)."),
     restarts: int = typer.Option(4, help="Local-search restarts per fit."),
-    jobs: int = typer.Option(1, help="Fits run in parallel over this many processes."),
+    jobs: int = typer.Option(-1, help="Fits run in parallel over this many processes; -1: all cores."),
 ) -> None:
     """Optimal regression trees per depth; writes DATA_DIR/models/ort/ACTION/depth_D.json and metrics/ort_ACTION.parquet."""
     from rich.console import Console

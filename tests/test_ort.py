@@ -1,0 +1,225 @@
+"""OptimalTreeRegressor against brute force, the greedy LMT, scikit-learn's Lasso and its own bookkeeping."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sklearn.exceptions import NotFittedError
+from sklearn.linear_model import Lasso
+from sklearn.metrics import r2_score
+from sklearn.utils.estimator_checks import parametrize_with_checks
+
+from dockxai.trees import LEAF, LinearModelTreeRegressor, export_text, load_model, save_model
+from dockxai.trees import ort
+from dockxai.trees.ort import OptimalTreeRegressor
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+from synthetic import docking_like  # noqa: E402
+
+
+def training_scale(X):
+    """Standard deviation of each training column, 1 for constant columns (their coefficient is 0)."""
+    scale = X.std(axis=0)
+    return np.where(scale > 0, scale, 1.0)
+
+
+def lasso_share(X, y, baseline_sse, regression_lambda, scale):
+    """Objective share SSE / L_hat + lambda ||coef * scale||_1 of the best lasso model of some rows,
+    by scikit-learn on the columns divided by `scale` (the training standard deviations)."""
+    # sklearn minimizes SSE / (2 n) + alpha ||coef||_1, our share times L_hat / (2 n).
+    model = Lasso(alpha=regression_lambda * baseline_sse / (2 * len(y)), tol=1e-13, max_iter=100_000).fit(X / scale, y)
+    return np.sum((y - model.predict(X / scale)) ** 2) / baseline_sse + regression_lambda * np.abs(model.coef_).sum()
+
+
+def tree_objective(tree, X_train, y_train, regression_lambda, cp):
+    """The ORT objective of a TreeArrays on its raw training data, computed from scratch."""
+    sse = np.sum((y_train - tree.predict(X_train)[:, 0]) ** 2)
+    standardized_coef = tree.coef[tree.children_left == LEAF, 0] * training_scale(X_train)
+    penalty = regression_lambda * np.abs(standardized_coef).sum()
+    return sse / np.sum((y_train - y_train.mean()) ** 2) + penalty + cp * (tree.n_nodes - tree.n_leaves)
+
+
+def interaction_data(seed, n=300):
+    """Two thresholds that interact, on features of very different scales (raw-unit penalty matters)."""
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(-1, 1, (n, 3)) * [1.0, 1.0, 50.0]
+    y = np.where(X[:, 0] > 0.2, 2 * X[:, 1], 1 - X[:, 1]) + np.where(X[:, 1] < 0, X[:, 2] / 50, 0)
+    return X, y + 0.1 * rng.normal(size=n)
+
+
+@pytest.mark.parametrize("depth", [1, 2])
+def test_objective_equals_brute_force_over_all_binned_splits(depth):
+    X, y = interaction_data(3)
+    regression_lambda, cp, min_leaf = 1e-3, 1e-3, 10
+    model = OptimalTreeRegressor(max_depth=depth, min_samples_leaf=min_leaf, cp=cp, regression_lambda=regression_lambda,
+                                 n_restarts=8, max_bins=16, random_state=0).fit(X, y)
+    baseline = np.sum((y - y.mean()) ** 2)
+    memo = {}
+
+    def best(rows, depth_left):
+        """Least objective of any tree of depth <= depth_left on these rows, every split tried."""
+        key = (rows.tobytes(), depth_left)
+        if key not in memo:
+            value = lasso_share(X[rows], y[rows], baseline, regression_lambda, training_scale(X))
+            for feature, thresholds in enumerate(model.bin_edges_ if depth_left else []):
+                for threshold in thresholds:
+                    left, right = rows & (X[:, feature] <= threshold), rows & (X[:, feature] > threshold)
+                    if left.sum() >= min_leaf and right.sum() >= min_leaf:
+                        value = min(value, cp + best(left, depth_left - 1) + best(right, depth_left - 1))
+            memo[key] = value
+        return memo[key]
+
+    optimum = best(np.ones(len(y), dtype=bool), depth)
+    assert model.objective_ == pytest.approx(optimum, abs=1e-9)
+    assert tree_objective(model.tree_, X, y, regression_lambda, cp) == pytest.approx(model.objective_, abs=1e-10)
+    assert model.tree_.max_depth <= depth
+
+
+def xor_data(seed, n=2000):
+    """y = +-x2 with the sign set by the XOR of (x0 > 0) and (x1 > 0): no single split helps a linear fit."""
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(-1, 1, (n, 5))
+    sign = np.where((X[:, 0] > 0) == (X[:, 1] > 0), 1.0, -1.0)
+    return X, sign * X[:, 2] + 0.05 * rng.normal(size=n)
+
+
+def test_xor_interaction_found_by_ort_and_missed_by_greedy_lmt():
+    X, y = xor_data(0)
+    X_test, y_test = xor_data(1)
+    model = OptimalTreeRegressor(max_depth=2, cp=1e-4, regression_lambda=1e-4, n_restarts=20, random_state=0).fit(X, y)
+    greedy = LinearModelTreeRegressor(max_depth=2, max_leaves=4, min_samples_leaf=20, n_thresholds=None,
+                                      max_bins=64).fit(X, y)
+    tree = model.tree_
+    root, children = 0, [tree.children_left[0], tree.children_right[0]]
+    assert {tree.feature[root], *tree.feature[children]} == {0, 1}, export_text(model)
+    assert tree.feature[children[0]] == tree.feature[children[1]] != tree.feature[root]
+    np.testing.assert_array_less(np.abs(tree.threshold[[root, *children]]), 0.05)  # within a bin of 0
+    assert r2_score(y_test, model.predict(X_test)) > 0.9  # thresholds one bin off 0 cost a few rows
+    assert r2_score(y_test, greedy.predict(X_test)) < 0.5
+
+
+def test_every_accepted_move_lowers_the_objective_and_rows_sit_where_apply_sends_them(monkeypatch):
+    X, Y = docking_like(1500, seed=4)
+    X_val, Y_val = docking_like(500, seed=5)
+    regression_lambda = 1e-3
+    checked = []
+    accept = ort._LocalSearch._accept
+
+    def checked_accept(search, node, change, changed):
+        before = search.objective
+        accept(search, node, change, changed)
+        tree = search.tree_arrays()
+        np.testing.assert_array_equal(search.training_leaves(), tree.apply(X))
+        fresh = tree_objective(tree, X, Y[:, 0], regression_lambda, search.cp)
+        assert fresh == pytest.approx(search.objective, rel=1e-9, abs=1e-12)
+        assert fresh < before
+        checked.append(fresh)
+
+    monkeypatch.setattr(ort._LocalSearch, "_accept", checked_accept)
+    model = OptimalTreeRegressor(max_depth=3, regression_lambda=regression_lambda, n_restarts=2, random_state=1)
+    model.fit(X, Y[:, 0], X_val, Y_val[:, 0])
+    assert len(checked) > 10  # greedy growth, local search moves and the final search were all checked
+    # The leaves of the result are exact lasso fits of their rows.
+    tree, baseline = model.tree_, np.sum((Y[:, 0] - Y[:, 0].mean()) ** 2)
+    leaves = tree.apply(X)
+    scale = training_scale(X)
+    for leaf in np.flatnonzero(tree.children_left == LEAF):
+        rows = leaves == leaf
+        sse = np.sum((Y[rows, 0] - tree.predict(X[rows])[:, 0]) ** 2)
+        share = sse / baseline + regression_lambda * np.abs(tree.coef[leaf, 0] * scale).sum()
+        assert share <= lasso_share(X[rows], Y[rows, 0], baseline, regression_lambda, scale) + 1e-10
+
+
+def greedy_lasso_objective(greedy, X, y, regression_lambda):
+    """Objective (cp = 0) of the greedy tree's partition with every leaf an optimal lasso fit."""
+    baseline, scale = np.sum((y - y.mean()) ** 2), training_scale(X)
+    leaves = greedy.tree_.apply((X - greedy.input_mean_) / greedy.input_scale_)
+    return sum(lasso_share(X[leaves == leaf], y[leaves == leaf], baseline, regression_lambda, scale)
+               for leaf in np.unique(leaves))
+
+
+def test_ort_at_least_as_good_as_greedy_lmt_at_every_depth():
+    """Lower training objective at every depth; on validation never worse beyond ties (the two
+    often find nearly the same tree) and better on average."""
+    X, Y = docking_like(4000, seed=6)
+    X_val, Y_val = docking_like(1500, seed=7)
+    y, y_val = Y[:, 2], Y_val[:, 2]
+    regression_lambda = 1e-5
+    gains = []
+    for depth in range(1, 11):
+        greedy = LinearModelTreeRegressor(max_depth=depth, max_leaves=2**depth, min_samples_leaf=20,
+                                          n_thresholds=None, max_bins=64).fit(X, y)
+        fitted = OptimalTreeRegressor(max_depth=depth, cp=0.0, regression_lambda=regression_lambda, n_restarts=1,
+                                      random_state=0).fit(X, y)
+        assert fitted.objective_ <= greedy_lasso_objective(greedy, X, y, regression_lambda) + 1e-12, depth
+        tuned = OptimalTreeRegressor(max_depth=depth, regression_lambda=regression_lambda, n_restarts=4,
+                                     random_state=0).fit(X, y, X_val, y_val)
+        gains.append(tuned.score(X_val, y_val) - greedy.score(X_val, y_val))
+    assert min(gains) > -2e-4 and np.mean(gains) > 0, np.round(gains, 5)
+
+
+def test_cp_tuning_prunes_noise_and_reports_its_path():
+    rng = np.random.default_rng(8)
+    X, noise = rng.normal(size=(1200, 4)), rng.normal(size=1200)
+    untuned = OptimalTreeRegressor(max_depth=4, cp=0.0, n_restarts=2, random_state=0).fit(X[:900], noise[:900])
+    tuned = OptimalTreeRegressor(max_depth=4, n_restarts=2, random_state=0)
+    tuned.fit(X[:900], noise[:900], X[900:], noise[900:])
+    assert untuned.tree_.n_leaves >= 8 and tuned.tree_.n_leaves <= 2
+    path, scores = tuned.cp_path_, tuned.validation_r2_path_
+    assert path[0] == 0 and np.all(np.diff(path) >= 0) and scores.shape == path.shape
+    best = np.flatnonzero(scores == scores.max())
+    upper = np.append(path[1:], np.inf)
+    assert np.any((path[best] <= tuned.cp_) & (tuned.cp_ <= upper[best]))
+
+
+def test_held_out_share_tunes_cp_when_no_validation_data_is_given():
+    X, Y = docking_like(1000, seed=9)
+    model = OptimalTreeRegressor(max_depth=2, n_restarts=1, validation_fraction=0.25, random_state=0).fit(X, Y[:, 1])
+    assert model.tree_.n_node_samples[0] == 750 and model.cp_ >= 0
+
+
+def test_results_do_not_depend_on_n_jobs():
+    X, Y = docking_like(1500, seed=10)
+    X_val, Y_val = docking_like(400, seed=11)
+    fits = [OptimalTreeRegressor(max_depth=3, n_restarts=3, random_state=5, n_jobs=jobs)
+            .fit(X, Y[:, 3], X_val, Y_val[:, 3]) for jobs in (1, 2)]
+    assert fits[0].tree_.to_dict() == fits[1].tree_.to_dict()
+    assert fits[0].objective_ == fits[1].objective_ and fits[0].cp_ == fits[1].cp_
+
+
+def test_save_load_round_trip_and_malformed_payloads(tmp_path):
+    X, Y = docking_like(800, seed=12)
+    model = OptimalTreeRegressor(max_depth=2, cp=1e-3, n_restarts=1, random_state=0).fit(X, Y[:, 0])
+    loaded = load_model(save_model(model, tmp_path / "ort.json", provenance={"stage": "test"}))
+    np.testing.assert_array_equal(loaded.predict(X), model.predict(X))
+    assert loaded.raw_tree_() is loaded.tree_ and loaded.cp_ == model.cp_
+    payload = model.to_payload()
+    for field, value in (("n_outputs", 2), ("objective", "low"), ("params", {"depth": 3}), ("n_features_in", 4)):
+        with pytest.raises(ValueError):
+            OptimalTreeRegressor.from_payload({**payload, field: value})
+
+
+@pytest.mark.parametrize("parameters", [{"max_depth": 0}, {"cp": -1.0}, {"cp": "none"}, {"regression_lambda": -1e-3},
+                                        {"max_bins": 300}, {"n_restarts": 0}, {"validation_fraction": 1.0}])
+def test_bad_parameters_raise_value_error(parameters):
+    X, Y = docking_like(200, seed=13)
+    with pytest.raises(ValueError, match=next(iter(parameters))):
+        OptimalTreeRegressor(**parameters).fit(X, Y[:, 0])
+
+
+def test_validation_arguments_are_checked():
+    X, Y = docking_like(200, seed=14)
+    with pytest.raises(ValueError, match="both X_val and y_val"):
+        OptimalTreeRegressor().fit(X, Y[:, 0], X_val=X)
+    with pytest.raises(ValueError, match="only with cp='auto'"):
+        OptimalTreeRegressor(cp=0.01).fit(X, Y[:, 0], X, Y[:, 0])
+    with pytest.raises(ValueError, match="features"):
+        OptimalTreeRegressor().fit(X, Y[:, 0], X[:, :4], Y[:, 0])
+    with pytest.raises(NotFittedError):
+        OptimalTreeRegressor().predict(X)
+
+
+@parametrize_with_checks([OptimalTreeRegressor(max_depth=2, min_samples_leaf=2, n_restarts=1, random_state=0)])
+def test_scikit_learn_estimator_checks(estimator, check):
+    check(estimator)

@@ -1,0 +1,118 @@
+"""`fit_ort` and `dockxai fit-ort` on a tiny synthetic episodes table."""
+
+import json
+
+import pytest
+from sklearn.metrics import mean_absolute_error, mean_squared_error, r2_score
+
+from dockxai import ACTION_COLUMNS, STATE_COLUMNS
+from dockxai.cli import main
+from dockxai.dataset import episodes_path
+from dockxai.errors import DockxaiError
+from dockxai.storage import file_hash, read_provenance, read_table
+from dockxai.trees import OptimalTreeRegressor, load_model
+from dockxai.trees.ort_stage import LOG_COLUMNS, fit_ort, parse_lambdas
+from tests.test_lmt_stage import episodes_table, write_episodes
+
+
+@pytest.fixture()
+def data_dir(tmp_path):
+    write_episodes(tmp_path, episodes_table())
+    return tmp_path
+
+
+def test_fit_ort_writes_the_best_tree_per_depth_and_a_log_that_matches_sklearn(data_dir):
+    logs = fit_ort(data_dir, action="f3", max_depth=2, lambdas=(1e-4, 1e-3), restarts=2, jobs=1, seed=4, quiet=True)
+    log = read_table(data_dir / "metrics" / "ort_f3.parquet")
+    assert list(log.columns) == list(LOG_COLUMNS) and len(log) == 4
+    assert log.equals(logs["f3"])
+    assert read_provenance(data_dir / "metrics" / "ort_f3.parquet")["stage"] == "fit-ort"
+    episodes = episodes_table()
+    for depth, rows in log.groupby("depth"):
+        assert rows["chosen"].sum() == 1
+        chosen = rows[rows["chosen"]].iloc[0]
+        assert chosen["validation_r2"] == rows["validation_r2"].max()
+        path = data_dir / "models" / "ort" / "f3" / f"depth_{depth}.json"
+        model = load_model(path)
+        assert isinstance(model, OptimalTreeRegressor) and model.max_depth == depth
+        assert model.regression_lambda == chosen["regression_lambda"] and model.cp_ == chosen["cp"]
+        assert list(model.feature_names_in_) == list(STATE_COLUMNS) and model.output_names_ == ["f3"]
+        provenance = json.loads(path.read_text())["provenance"]
+        assert provenance["inputs"] == {"episodes.parquet": file_hash(episodes_path(data_dir))}
+        assert provenance["seed"] == 4
+        assert model.tree_.n_leaves == chosen["n_leaves"] and model.objective_ == chosen["training_objective"]
+        for split in ("validation", "test"):
+            part = episodes[episodes["split"] == split]
+            truth, predicted = part["f3"].to_numpy(), model.predict(part[list(STATE_COLUMNS)])
+            assert chosen[f"{split}_mae"] == pytest.approx(mean_absolute_error(truth, predicted))
+            assert chosen[f"{split}_mse"] == pytest.approx(mean_squared_error(truth, predicted))
+            assert chosen[f"{split}_r2"] == pytest.approx(r2_score(truth, predicted))
+    assert (log["fit_seconds"] > 0).all() and (log["restarts"] == 2).all()
+
+
+def test_same_seed_same_files_whatever_the_number_of_jobs(tmp_path):
+    runs = []
+    for jobs in (1, 2):
+        data_dir = tmp_path / str(jobs)
+        write_episodes(data_dir, episodes_table())
+        log = fit_ort(data_dir, action="a1", max_depth=2, lambdas=(1e-4, 1e-3), restarts=1, jobs=jobs, quiet=True)
+        model_file = json.loads((data_dir / "models" / "ort" / "a1" / "depth_2.json").read_text())
+        runs.append((log["a1"].drop(columns="fit_seconds"), model_file))
+    assert runs[0][0].equals(runs[1][0])
+    assert runs[0][1]["checksum"] == runs[1][1]["checksum"]
+
+
+def test_all_actions(data_dir):
+    logs = fit_ort(data_dir, action="all", max_depth=1, lambdas=(1e-4,), restarts=1, jobs=1, quiet=True)
+    assert list(logs) == list(ACTION_COLUMNS)
+    for action in ACTION_COLUMNS:
+        assert load_model(data_dir / "models" / "ort" / action / "depth_1.json").output_names_ == [action]
+        assert len(read_table(data_dir / "metrics" / f"ort_{action}.parquet")) == 1
+
+
+def test_cli_prints_the_chosen_trees(data_dir, capsys):
+    with pytest.raises(SystemExit) as exit_status:
+        main(["--data-dir", str(data_dir), "--quiet", "fit-ort", "--action", "f1", "--max-depth", "2",
+              "--lambdas", "1e-5, 1e-3", "--restarts", "1", "--jobs", "1"])
+    assert exit_status.value.code in (0, None)
+    out = capsys.readouterr().out
+    assert "ORT f1" in out and "validation R^2" in out
+    assert sorted(p.name for p in (data_dir / "models" / "ort" / "f1").iterdir()) == ["depth_1.json", "depth_2.json"]
+
+
+@pytest.mark.parametrize("arguments, message", [
+    (["--action", "f6"], "f1 f2 f3 a1 a2 all"),
+    (["--max-depth", "0"], "between 1 and 20"),
+    (["--max-depth", "21"], "between 1 and 20"),
+    (["--lambdas", ""], "--lambdas is empty"),
+    (["--lambdas", " , "], "--lambdas is empty"),
+    (["--lambdas", "1e-4,big"], "not a comma list of numbers"),
+    (["--lambdas", "-1e-4"], ">= 0"),
+    (["--restarts", "0"], "--restarts"),
+    (["--jobs", "0"], "--jobs"),
+])
+def test_bad_arguments_fail_with_one_line_and_write_nothing(data_dir, capsys, arguments, message):
+    before = sorted(data_dir.rglob("*"))
+    with pytest.raises(SystemExit) as exit_status:
+        main(["--data-dir", str(data_dir), "--quiet", "fit-ort", *arguments])
+    assert exit_status.value.code == 1
+    error = capsys.readouterr().err.strip()
+    assert message in error and "\n" not in error
+    assert sorted(data_dir.rglob("*")) == before
+
+
+def test_dataset_without_validation_split_fails_and_writes_nothing(tmp_path):
+    write_episodes(tmp_path, episodes_table(splits=("train",) * 6 + ("test",)))
+    before = sorted(tmp_path.rglob("*"))
+    with pytest.raises(DockxaiError, match="validation"):
+        fit_ort(tmp_path, action="f3", max_depth=1, jobs=1, quiet=True)
+    assert sorted(tmp_path.rglob("*")) == before
+
+
+def test_missing_dataset_names_the_command_that_makes_it(tmp_path):
+    with pytest.raises(DockxaiError, match="dockxai collect"):
+        fit_ort(tmp_path, action="f3", max_depth=1, jobs=1, quiet=True)
+
+
+def test_parse_lambdas_reads_a_comma_list():
+    assert parse_lambdas("1e-5, 1e-4,5e-3") == (1e-5, 1e-4, 5e-3)
