@@ -58,9 +58,6 @@ class PhasePlan:
     policy on the full region of the last phase is the one exported)."""
     final_learning_rate: float | None = None
     """Adam step size on the phase's full region; None keeps the run's `learning_rate`."""
-    final_action_std: float | None = None
-    """On the phase's full region, fix the exploration noise to this standard deviation, so that
-    the policy trained is nearly the deterministic one that is exported; None keeps it learned."""
 
 
 DEFAULT_PLAN = (
@@ -331,17 +328,10 @@ def train(
 
 
 def _configure_region(model: PPO, config: TrainConfig, plan: PhasePlan, widening: int) -> None:
-    """Step size and exploration noise for the current region of a phase."""
+    """The Adam step size for the current region of a phase."""
     full_region = widening == len(plan.widening) - 1
     model.learning_rate = plan.final_learning_rate if full_region and plan.final_learning_rate else config.learning_rate
     model._setup_lr_schedule()  # SB3 reads the step size from this schedule at every update
-    log_std = model.policy.log_std
-    if full_region and plan.final_action_std:
-        with torch.no_grad():
-            log_std.fill_(float(np.log(plan.final_action_std)))
-        log_std.requires_grad_(False)
-    else:
-        log_std.requires_grad_(True)
 
 
 def _score(scores: dict[str, float]) -> float:
