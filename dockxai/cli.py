@@ -294,10 +294,11 @@ def fit_ort_command(
     from rich.console import Console
     from rich.table import Table
 
-    from dockxai.trees.ort_stage import fit_ort, parse_lambdas
+    from dockxai.trees.ort_stage import LAMBDAS_EXAMPLE, fit_ort
+    from dockxai.trees.stages import parse_lambdas
 
     options = settings(context)
-    logs = fit_ort(options.data_dir, action=action, max_depth=max_depth, lambdas=parse_lambdas(lambdas),
+    logs = fit_ort(options.data_dir, action=action, max_depth=max_depth, lambdas=parse_lambdas(lambdas, LAMBDAS_EXAMPLE),
                    restarts=restarts, jobs=jobs, seed=options.seed, quiet=options.quiet)
     for name, log in logs.items():
         table = Table(title=f"ORT {name}: best tree per depth (by validation R^2)")
@@ -325,10 +326,11 @@ def fit_nnrt_command(
     from rich.console import Console
     from rich.table import Table
 
-    from dockxai.trees.nnrt_stage import fit_nnrt, parse_lambdas
+    from dockxai.trees.nnrt_stage import LAMBDAS_EXAMPLE, fit_nnrt
+    from dockxai.trees.stages import parse_lambdas
 
     options = settings(context)
-    tables = fit_nnrt(options.data_dir, action=action, max_depth=max_depth, lambdas=parse_lambdas(lambdas),
+    tables = fit_nnrt(options.data_dir, action=action, max_depth=max_depth, lambdas=parse_lambdas(lambdas, LAMBDAS_EXAMPLE),
                       n_inits=inits, routing_steps=routing_steps, max_epochs=max_epochs, seed=options.seed,
                       quiet=options.quiet)
     for name, metrics in tables.items():

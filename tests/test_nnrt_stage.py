@@ -13,7 +13,7 @@ from dockxai.dataset import episodes_path
 from dockxai.errors import DockxaiError
 from dockxai.storage import file_hash, provenance, read_provenance, read_table, write_table
 from dockxai.trees import NNRTRegressor, load_model
-from dockxai.trees.nnrt_stage import LOSS_COLUMNS, METRIC_COLUMNS, fit_nnrt, parse_lambdas
+from dockxai.trees.nnrt_stage import LOSS_COLUMNS, METRIC_COLUMNS, fit_nnrt
 
 TINY = dict(n_inits=2, routing_steps=30, max_epochs=5)
 """Just enough training to exercise the stage in seconds."""
@@ -128,6 +128,3 @@ def test_missing_dataset_names_the_command_that_makes_it(tmp_path):
     with pytest.raises(DockxaiError, match="dockxai collect"):
         fit_nnrt(tmp_path, action="f3", max_depth=1, quiet=True, **TINY)
 
-
-def test_parse_lambdas_reads_a_comma_list():
-    assert parse_lambdas("1e-6, 1e-3,") == (1e-6, 1e-3)

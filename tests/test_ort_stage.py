@@ -11,7 +11,8 @@ from dockxai.dataset import episodes_path
 from dockxai.errors import DockxaiError
 from dockxai.storage import file_hash, read_provenance, read_table
 from dockxai.trees import OptimalTreeRegressor, load_model
-from dockxai.trees.ort_stage import LOG_COLUMNS, fit_ort, parse_lambdas
+from dockxai.trees.ort_stage import LOG_COLUMNS, fit_ort
+from dockxai.trees.stages import parse_lambdas
 from tests.test_lmt_stage import episodes_table, write_episodes
 
 
@@ -115,4 +116,8 @@ def test_missing_dataset_names_the_command_that_makes_it(tmp_path):
 
 
 def test_parse_lambdas_reads_a_comma_list():
-    assert parse_lambdas("1e-5, 1e-4,5e-3") == (1e-5, 1e-4, 5e-3)
+    assert parse_lambdas("1e-5, 1e-4,5e-3,", "1e-5,1e-4") == (1e-5, 1e-4, 5e-3)
+    with pytest.raises(DockxaiError, match="is empty"):
+        parse_lambdas(" , ", "1e-5,1e-4")
+    with pytest.raises(DockxaiError, match="not a comma list"):
+        parse_lambdas("1e-5,big", "1e-5,1e-4")

@@ -13,11 +13,11 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from sklearn.metrics import mean_absolute_error, mean_squared_error, r2_score
 
 from dockxai import ACTION_COLUMNS, STATE_COLUMNS
 from dockxai.dataset import episodes_path, load_episodes, split_arrays
 from dockxai.errors import DockxaiError
+from dockxai.evaluation.metrics import regression_scores
 from dockxai.progress import progress_bar
 from dockxai.storage import provenance, write_table
 from dockxai.trees.export import save_model
@@ -87,15 +87,9 @@ def _frames(X: np.ndarray, Y: np.ndarray) -> tuple[pd.DataFrame, pd.DataFrame]:
 
 
 def _metrics(Y: pd.DataFrame, prediction: np.ndarray, split: str) -> pd.DataFrame:
-    """MAE, MSE and R^2 per action, and pooled over all actions ("all": mean MAE and MSE over
-    every entry, R^2 as 1 - total squared error / total variance)."""
+    """MAE, MSE and R^2 per action, and pooled over all actions ("all", see `regression_scores`)."""
     truth = Y.to_numpy()
-    rows = [
-        {"action": action, "split": split, "mae": mean_absolute_error(truth[:, k], prediction[:, k]),
-         "mse": mean_squared_error(truth[:, k], prediction[:, k]), "r2": r2_score(truth[:, k], prediction[:, k])}
-        for k, action in enumerate(Y.columns)
-    ]
-    rows.append({"action": "all", "split": split, "mae": mean_absolute_error(truth, prediction),
-                 "mse": mean_squared_error(truth, prediction),
-                 "r2": r2_score(truth, prediction, multioutput="variance_weighted")})
+    rows = [{"action": action, "split": split, **regression_scores(truth[:, k], prediction[:, k])}
+            for k, action in enumerate(Y.columns)]
+    rows.append({"action": "all", "split": split, **regression_scores(truth, prediction)})
     return pd.DataFrame(rows)

@@ -9,27 +9,24 @@ validation and test scores to `<data_dir>/metrics/nnrt_<action>.parquet`.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
-from sklearn.metrics import mean_absolute_error, mean_squared_error, r2_score
 
-from dockxai import ACTION_COLUMNS, STATE_COLUMNS
-from dockxai.dataset import episodes_path, load_episodes, split_arrays
+from dockxai.dataset import episodes_path, load_episodes
 from dockxai.errors import DockxaiError
 from dockxai.progress import progress_bar
 from dockxai.storage import provenance, write_table
-from dockxai.trees.export import save_model
 from dockxai.trees.nnrt import MAX_DEPTH, NNRTRegressor
+from dockxai.trees.stages import ActionSplits, check_action, check_lambdas, save_best_per_depth, split_scores
 
 DEFAULT_LAMBDAS = (1e-6, 1e-4, 1e-3)
 """Ridge weights tried at every depth: the thesis' 1e-3 (Table 3.5) and two smaller ones (lambda
 is per sample, so it weighs more on large sets; 1e-6 fit the docking data best at depth 4)."""
+LAMBDAS_EXAMPLE = "1e-6,1e-4,1e-3"
 
 METRIC_COLUMNS = (
     "action", "depth", "regression_lambda", "validation_mae", "validation_mse", "validation_r2",
@@ -39,34 +36,6 @@ METRIC_COLUMNS = (
 
 LOSS_COLUMNS = ("depth", "regression_lambda", "epoch", "train_loss", "validation_loss")
 """Columns of the loss-curve table: mean squared error per epoch of Algorithm 3, every fit."""
-
-
-@dataclass(frozen=True)
-class _Splits:
-    """(states, action) of the training, validation and test splits, as named frames."""
-
-    train: tuple[pd.DataFrame, pd.Series]
-    validation: tuple[pd.DataFrame, pd.Series]
-    test: tuple[pd.DataFrame, pd.Series]
-
-    @classmethod
-    def of(cls, episodes: pd.DataFrame, action: str) -> _Splits:
-        def split(name: str) -> tuple[pd.DataFrame, pd.Series]:
-            X, Y = split_arrays(episodes, name, (action,))
-            return pd.DataFrame(X, columns=list(STATE_COLUMNS)), pd.Series(Y[:, 0], name=action)
-
-        return cls(split("train"), split("validation"), split("test"))
-
-
-def parse_lambdas(text: str) -> tuple[float, ...]:
-    """Ridge weights from a comma list such as "1e-6,1e-3"; DockxaiError if empty or not numbers."""
-    parts = [part.strip() for part in text.split(",") if part.strip()]
-    if not parts:
-        raise DockxaiError("--lambdas is empty; pass a comma list such as 1e-6,1e-4,1e-3")
-    try:
-        return tuple(float(part) for part in parts)
-    except ValueError:
-        raise DockxaiError(f"--lambdas '{text}' is not a comma list of numbers; pass e.g. 1e-6,1e-4,1e-3") from None
 
 
 def fit_nnrt(
@@ -88,7 +57,7 @@ def fit_nnrt(
     """
     actions = _check_arguments(action, max_depth, lambdas, n_inits, routing_steps, max_epochs)
     episodes = load_episodes(data_dir)
-    data = {name: _Splits.of(episodes, name) for name in actions}
+    data = {name: ActionSplits.of(episodes, name) for name in actions}
     settings = {"max_depth": max_depth, "lambdas": list(lambdas), "n_inits": n_inits,
                 "routing_steps": routing_steps, "max_epochs": max_epochs}
     data_dir = Path(data_dir)
@@ -108,23 +77,19 @@ def fit_nnrt(
 
 def _check_arguments(action: str, max_depth: int, lambdas: Sequence[float], n_inits: int, routing_steps: int,
                      max_epochs: int) -> tuple[str, ...]:
-    if action != "all" and action not in ACTION_COLUMNS:
-        raise DockxaiError(f"unknown action '{action}'; choose one of {' '.join(ACTION_COLUMNS)} all")
+    actions = check_action(action)
     if not 1 <= max_depth <= MAX_DEPTH:
         raise DockxaiError(f"--max-depth must be between 1 and {MAX_DEPTH}, got {max_depth} (an NNRT of depth D has "
                            f"2^D leaves whose coefficients are annealed jointly, at a cost growing as 4^D)")
-    if len(lambdas) == 0:
-        raise DockxaiError("--lambdas is empty; pass a comma list such as 1e-6,1e-4,1e-3")
-    if not all(math.isfinite(value) and value >= 0 for value in lambdas):
-        raise DockxaiError(f"--lambdas must be finite numbers >= 0, got {','.join(map(str, lambdas))}")
+    check_lambdas(lambdas, LAMBDAS_EXAMPLE)
     for option, value, low in (("--inits", n_inits, 1), ("--routing-steps", routing_steps, 0),
                                ("--max-epochs", max_epochs, 0)):
         if value < low:
             raise DockxaiError(f"{option} must be at least {low}, got {value}")
-    return ACTION_COLUMNS if action == "all" else (action,)
+    return actions
 
 
-def _fit_one(splits: _Splits, action: str, depth: int, regression_lambda: float, settings: dict[str, Any],
+def _fit_one(splits: ActionSplits, action: str, depth: int, regression_lambda: float, settings: dict[str, Any],
              seed: int) -> tuple[dict[str, Any], NNRTRegressor]:
     model = NNRTRegressor(
         max_depth=depth,
@@ -139,19 +104,10 @@ def _fit_one(splits: _Splits, action: str, depth: int, regression_lambda: float,
     seconds = time.perf_counter() - started
     row = {
         "action": action, "depth": depth, "regression_lambda": regression_lambda,
-        **_scores("validation", model, *splits.validation), **_scores("test", model, *splits.test),
+        **split_scores("validation", model, *splits.validation), **split_scores("test", model, *splits.test),
         "fit_seconds": seconds, "epochs": model.n_iter_,
     }
     return row, model
-
-
-def _scores(split: str, model: NNRTRegressor, X: pd.DataFrame, y: pd.Series) -> dict[str, float]:
-    predicted = model.predict(X)
-    return {
-        f"{split}_mae": mean_absolute_error(y, predicted),
-        f"{split}_mse": mean_squared_error(y, predicted),
-        f"{split}_r2": r2_score(y, predicted),
-    }
 
 
 def _loss_curves(fits: list[tuple[dict[str, Any], NNRTRegressor]]) -> pd.DataFrame:
@@ -171,17 +127,8 @@ def _loss_curves(fits: list[tuple[dict[str, Any], NNRTRegressor]]) -> pd.DataFra
 def _write_results(data_dir: Path, action: str, fits: list[tuple[dict[str, Any], NNRTRegressor]],
                    settings: dict[str, Any], seed: int) -> pd.DataFrame:
     """Save the best tree of each depth (by validation R^2), the metrics and the loss curves."""
-    table = pd.DataFrame([row for row, _ in fits], columns=[column for column in METRIC_COLUMNS if column != "chosen"])
-    best = table.groupby("depth")["validation_r2"].idxmax()
-    table["chosen"] = table.index.isin(best.to_numpy())
-    inputs = [episodes_path(data_dir)]
-    for index in best:
-        row, model = fits[index]
-        record = provenance("fit-nnrt", parameters={**settings, "action": action, "depth": row["depth"],
-                                                    "regression_lambda": row["regression_lambda"]},
-                            seed=seed, inputs=inputs)
-        save_model(model, data_dir / "models" / "nnrt" / action / f"depth_{row['depth']}.json", provenance=record)
-    record = provenance("fit-nnrt", parameters={**settings, "action": action}, seed=seed, inputs=inputs)
+    table = save_best_per_depth(data_dir, "fit-nnrt", "nnrt", action, fits, METRIC_COLUMNS, settings, seed)
+    record = provenance("fit-nnrt", parameters={**settings, "action": action}, seed=seed, inputs=[episodes_path(data_dir)])
     write_table(_loss_curves(fits), data_dir / "metrics" / f"nnrt_{action}_loss.parquet", record)
     write_table(table, data_dir / "metrics" / f"nnrt_{action}.parquet", record)
     return table

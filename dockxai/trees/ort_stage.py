@@ -9,27 +9,24 @@ in metres, m/s and radians), and every fit is logged to `<data_dir>/metrics/ort_
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 from joblib import Parallel, delayed
-from sklearn.metrics import mean_absolute_error, mean_squared_error, r2_score
 
-from dockxai import ACTION_COLUMNS, STATE_COLUMNS
-from dockxai.dataset import episodes_path, load_episodes, split_arrays
+from dockxai.dataset import episodes_path, load_episodes
 from dockxai.errors import DockxaiError
 from dockxai.progress import progress_bar
 from dockxai.storage import provenance, write_table
-from dockxai.trees.export import save_model
 from dockxai.trees.ort import OptimalTreeRegressor
+from dockxai.trees.stages import ActionSplits, check_action, check_lambdas, save_best_per_depth, split_scores
 
 DEFAULT_LAMBDAS = (1e-5, 1e-4, 5e-3, 1e-3)
 """Lasso weights tried at every depth (thesis Table 3.4)."""
+LAMBDAS_EXAMPLE = "1e-5,1e-4,5e-3,1e-3"
 
 DEPTH_LIMIT = 20
 """Deepest tree `fit-ort` accepts."""
@@ -40,36 +37,6 @@ LOG_COLUMNS = (
     "fit_seconds", "chosen",
 )
 """Columns of the search log, one row per (depth, lambda) fit."""
-
-
-@dataclass(frozen=True)
-class _Splits:
-    """(states, action) of the training, validation and test splits, as named frames."""
-
-    train: tuple[pd.DataFrame, pd.Series]
-    validation: tuple[pd.DataFrame, pd.Series]
-    test: tuple[pd.DataFrame, pd.Series]
-
-    @classmethod
-    def of(cls, episodes: pd.DataFrame, action: str) -> _Splits:
-        def split(name: str) -> tuple[pd.DataFrame, pd.Series]:
-            X, Y = split_arrays(episodes, name, (action,))
-            return pd.DataFrame(X, columns=list(STATE_COLUMNS)), pd.Series(Y[:, 0], name=action)
-
-        return cls(split("train"), split("validation"), split("test"))
-
-
-def parse_lambdas(text: str) -> tuple[float, ...]:
-    """Lasso weights from a comma list such as "1e-5,1e-4"; DockxaiError if empty or not numbers."""
-    parts = [part.strip() for part in text.split(",") if part.strip()]
-    if not parts:
-        raise DockxaiError("--lambdas is empty; pass a comma list such as 1e-5,1e-4,5e-3,1e-3")
-    try:
-        values = tuple(float(part) for part in parts)
-    except ValueError:
-        raise DockxaiError(f"--lambdas '{text}' is not a comma list of numbers; "
-                           "pass e.g. 1e-5,1e-4,5e-3,1e-3") from None
-    return values
 
 
 def fit_ort(
@@ -93,7 +60,7 @@ def fit_ort(
     """
     actions = _check_arguments(action, max_depth, lambdas, restarts, jobs)
     episodes = load_episodes(data_dir)
-    data = {name: _Splits.of(episodes, name) for name in actions}
+    data = {name: ActionSplits.of(episodes, name) for name in actions}
     settings = {"max_depth": max_depth, "lambdas": list(lambdas), "restarts": restarts,
                 "min_samples_leaf": min_samples_leaf, "max_bins": max_bins}
     data_dir = Path(data_dir)
@@ -108,22 +75,18 @@ def fit_ort(
 
 def _check_arguments(action: str, max_depth: int, lambdas: Sequence[float], restarts: int,
                      jobs: int) -> tuple[str, ...]:
-    if action != "all" and action not in ACTION_COLUMNS:
-        raise DockxaiError(f"unknown action '{action}'; choose one of {' '.join(ACTION_COLUMNS)} all")
+    actions = check_action(action)
     if not 1 <= max_depth <= DEPTH_LIMIT:
         raise DockxaiError(f"--max-depth must be between 1 and {DEPTH_LIMIT}, got {max_depth}")
-    if len(lambdas) == 0:
-        raise DockxaiError("--lambdas is empty; pass a comma list such as 1e-5,1e-4,5e-3,1e-3")
-    if not all(math.isfinite(value) and value >= 0 for value in lambdas):
-        raise DockxaiError(f"--lambdas must be finite numbers >= 0, got {','.join(map(str, lambdas))}")
+    check_lambdas(lambdas, LAMBDAS_EXAMPLE)
     if restarts < 1:
         raise DockxaiError(f"--restarts must be at least 1, got {restarts}")
     if jobs != -1 and jobs < 1:
         raise DockxaiError(f"--jobs must be -1 (all cores) or at least 1, got {jobs}")
-    return ACTION_COLUMNS if action == "all" else (action,)
+    return actions
 
 
-def _fit_all(splits: _Splits, action: str, settings: dict[str, Any], jobs: int, seed: int, progress: Any,
+def _fit_all(splits: ActionSplits, action: str, settings: dict[str, Any], jobs: int, seed: int, progress: Any,
              task: Any) -> list[tuple[dict[str, Any], OptimalTreeRegressor]]:
     """Every (depth, lambda) fit of one action, deepest first so that parallel workers stay busy."""
     configurations = [(depth, value) for depth in range(settings["max_depth"], 0, -1) for value in settings["lambdas"]]
@@ -137,7 +100,7 @@ def _fit_all(splits: _Splits, action: str, settings: dict[str, Any], jobs: int, 
     return sorted(fits, key=lambda fit: (fit[0]["depth"], settings["lambdas"].index(fit[0]["regression_lambda"])))
 
 
-def _fit_one(splits: _Splits, action: str, depth: int, regression_lambda: float, settings: dict[str, Any],
+def _fit_one(splits: ActionSplits, action: str, depth: int, regression_lambda: float, settings: dict[str, Any],
              seed: int) -> tuple[dict[str, Any], OptimalTreeRegressor]:
     model = OptimalTreeRegressor(
         max_depth=depth,
@@ -154,34 +117,17 @@ def _fit_one(splits: _Splits, action: str, depth: int, regression_lambda: float,
     row = {
         "action": action, "depth": depth, "regression_lambda": regression_lambda, "cp": model.cp_,
         "restarts": settings["restarts"], "n_leaves": model.tree_.n_leaves, "training_objective": model.objective_,
-        **_scores("validation", model, *splits.validation), **_scores("test", model, *splits.test),
+        **split_scores("validation", model, *splits.validation), **split_scores("test", model, *splits.test),
         "fit_seconds": seconds,
     }
     return row, model
 
 
-def _scores(split: str, model: OptimalTreeRegressor, X: pd.DataFrame, y: pd.Series) -> dict[str, float]:
-    predicted = model.predict(X)
-    return {
-        f"{split}_mae": mean_absolute_error(y, predicted),
-        f"{split}_mse": mean_squared_error(y, predicted),
-        f"{split}_r2": r2_score(y, predicted),
-    }
-
-
 def _write_results(data_dir: Path, action: str, fits: list[tuple[dict[str, Any], OptimalTreeRegressor]],
                    settings: dict[str, Any], seed: int) -> pd.DataFrame:
     """Save the best tree of each depth (by validation R^2) and the search log; returns the log."""
-    log = pd.DataFrame([row for row, _ in fits], columns=[column for column in LOG_COLUMNS if column != "chosen"])
-    best = log.groupby("depth")["validation_r2"].idxmax()
-    log["chosen"] = log.index.isin(best.to_numpy())
-    inputs = [episodes_path(data_dir)]
-    for index in best:
-        row, model = fits[index]
-        record = provenance("fit-ort", parameters={**settings, "action": action, "depth": row["depth"],
-                                                   "regression_lambda": row["regression_lambda"], "cp": row["cp"]},
-                            seed=seed, inputs=inputs)
-        save_model(model, data_dir / "models" / "ort" / action / f"depth_{row['depth']}.json", provenance=record)
+    log = save_best_per_depth(data_dir, "fit-ort", "ort", action, fits, LOG_COLUMNS, settings, seed)
     write_table(log, data_dir / "metrics" / f"ort_{action}.parquet",
-                provenance("fit-ort", parameters={**settings, "action": action}, seed=seed, inputs=inputs))
+                provenance("fit-ort", parameters={**settings, "action": action}, seed=seed,
+                           inputs=[episodes_path(data_dir)]))
     return log
