@@ -190,7 +190,7 @@ def fit_lmt_command(
     n_thresholds: int = typer.Option(32, help="Random candidate thresholds per feature per node; 0 tries every bin edge."),
     max_bins: int = typer.Option(255, help="Quantile bins per state."),
     max_depth: int = typer.Option(0, help="Deepest allowed leaf; 0 for no limit."),
-    ridge: float = typer.Option(1e-6, help="Ridge penalty per sample on each slope (z units)."),
+    ridge: float = typer.Option(1e-2, help="Ridge penalty per sample on each slope (z units)."),
 ) -> None:
     """Grow one Linear Model Tree for all five actions; writes DATA_DIR/models/lmt.json and metrics/lmt.parquet."""
     from rich.console import Console

@@ -65,7 +65,7 @@ def test_scikit_learn_estimator_checks(estimator, check):
 
 def test_recovers_known_piecewise_linear_function_exactly():
     X, Y = piecewise_linear()
-    model = LinearModelTreeRegressor(max_leaves=20, min_samples_leaf=5, n_thresholds=None).fit(X, Y)
+    model = LinearModelTreeRegressor(max_leaves=20, min_samples_leaf=5, n_thresholds=None, ridge=1e-8).fit(X, Y)
     X_test, Y_test = piecewise_linear(seed=1)
     assert np.all(r2_score(Y_test, model.predict(X_test), multioutput="raw_values") > 0.9999)
     assert model.tree_.n_leaves == 3
@@ -78,7 +78,7 @@ def test_recovers_known_piecewise_linear_function_exactly():
 
 def test_random_threshold_search_also_recovers_the_function():
     X, Y = piecewise_linear()
-    model = LinearModelTreeRegressor(max_leaves=40, min_samples_leaf=5, n_thresholds=8, random_state=0).fit(X, Y)
+    model = LinearModelTreeRegressor(max_leaves=40, min_samples_leaf=5, n_thresholds=8, ridge=1e-8, random_state=0).fit(X, Y)
     assert np.all(r2_score(Y, model.predict(X), multioutput="raw_values") > 0.9999)
 
 

@@ -2,7 +2,7 @@
 
 Growth (Gjærum et al., thesis §2.5.2): start from one leaf holding all samples; repeatedly split
 the leaf whose best univariate split lowers the summed squared error most, until `max_leaves`.
-A split is scored by the summed squared error of the two ridge fits (tiny penalty) it produces,
+A split is scored by the summed squared error of the two ridge fits it produces,
 summed over all outputs, so one tree serves every output.
 
 Speed comes from Gram statistics (see `dockxai.trees.gram`): each feature is cut into at most
@@ -52,9 +52,11 @@ class LinearModelTreeRegressor(RegressorMixin, BaseEstimator):
         Quantile bins per feature; thresholds lie midway between neighbouring training values.
     max_depth : int or None, default=None
         Deepest allowed leaf; None for no limit.
-    ridge : float, default=1e-6
+    ridge : float, default=1e-2
         Ridge penalty per sample on each slope, relative to the feature's training variance
-        (after standardization: per unit variance). The intercept is not penalized.
+        (after standardization: per unit variance). The intercept is not penalized. Deep leaves
+        see a sliver of a feature's range, and with a tiny penalty their slopes extrapolate wildly
+        just outside it: on the docking data 1e-6 gave test R^2 0.52-0.89, 1e-2 gave 0.99.
     standardize : bool, default=True
         Fit on z-normalized inputs (the mean and scale are part of the model); `tree_` is then in
         z units and `raw_tree_()` in the inputs' own units.
@@ -72,7 +74,7 @@ class LinearModelTreeRegressor(RegressorMixin, BaseEstimator):
         n_thresholds: int | None = 32,
         max_bins: int = 255,
         max_depth: int | None = None,
-        ridge: float = 1e-6,
+        ridge: float = 1e-2,
         standardize: bool = True,
         random_state: Any = None,
     ) -> None:

@@ -50,7 +50,7 @@ def fit_lmt(
     n_thresholds: int | None = 32,
     max_bins: int = 255,
     max_depth: int | None = None,
-    ridge: float = 1e-6,
+    ridge: float = 1e-2,
 ) -> LmtSummary:
     """Fit the LMT on the train split and write the model and its metrics into `data_dir`."""
     data_dir = Path(data_dir)
