@@ -4,6 +4,8 @@
 SHELL := /bin/bash
 .DELETE_ON_ERROR:
 .DEFAULT_GOAL := all
+# Two cores: the tree fits of different actions run two at a time.
+MAKEFLAGS += --jobs=2 --output-sync=target
 
 PYTHON ?= python3
 VENV := .venv
@@ -12,6 +14,8 @@ STAMP := $(VENV)/.install.stamp
 DATA ?= data
 SEED ?= 0
 DOCKXAI := $(BIN)/dockxai --data-dir $(DATA) --seed $(SEED)
+# Fits run side by side, so their progress bars are off (their tables still print).
+FIT := $(DOCKXAI) --quiet
 ACTIONS := f1 f2 f3 a1 a2
 
 AGENT := dockxai/agent/default/docking_agent.pt
@@ -47,13 +51,14 @@ $(EPISODES): $(AGENT) | $(STAMP)
 	$(DOCKXAI) collect --episodes 500 --force
 
 $(LMT): $(EPISODES) | $(STAMP)
-	$(DOCKXAI) fit-lmt
+	$(FIT) fit-lmt
 
 $(DATA)/metrics/ort_%.parquet: $(EPISODES) | $(STAMP)
-	$(DOCKXAI) fit-ort --action $* --max-depth 10
+	$(FIT) fit-ort --action $* --max-depth 10 --jobs 1
 
+# One ridge weight (the one that fit the docking data best) keeps `make all` within its time.
 $(DATA)/metrics/nnrt_%.parquet: $(EPISODES) | $(STAMP)
-	$(DOCKXAI) fit-nnrt --action $* --max-depth 4
+	$(FIT) fit-nnrt --action $* --max-depth 4 --lambdas 1e-6
 
 $(EVALUATION): $(AGENT) $(LMT) $(ORT) $(NNRT) | $(STAMP)
 	$(DOCKXAI) evaluate
