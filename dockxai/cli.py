@@ -259,28 +259,6 @@ def report(context: typer.Context) -> None:
     typer.echo(f"report written to {page} and {markdown}")
 
 
-def main(argv: list[str] | None = None) -> None:
-    """Console entry point: problems the user can fix print one line on stderr, no traceback."""
-    try:
-        code = app(args=argv, prog_name="dockxai", standalone_mode=False)
-    except TyperException as error:  # bad usage: unknown option, value of the wrong type, ...
-        context = getattr(error, "ctx", None)
-        where = context.command_path if context else "dockxai"
-        _fail(f"{error.format_message().rstrip('.')}; see `{where} --help`", error.exit_code)
-    except DockxaiError as error:
-        _fail(str(error), 1)
-    except (KeyboardInterrupt, Abort):
-        code = 130
-    if code == 130:
-        _fail("interrupted; no partial output was kept", 130)
-    sys.exit(code if isinstance(code, int) else 0)
-
-
-def _fail(message: str, code: int) -> None:
-    print(f"dockxai: error: {message}", file=sys.stderr)
-    sys.exit(code)
-
-
 @app.command("fit-ort")
 def fit_ort_command(
     context: typer.Context,
@@ -342,3 +320,25 @@ def fit_nnrt_command(
                           f"{row.test_mae:.4f}", f"{row.test_mse:.4f}", f"{row.test_r2:.4f}",
                           f"{metrics.loc[metrics['depth'] == row.depth, 'fit_seconds'].sum():.1f}")
         Console().print(table)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console entry point: problems the user can fix print one line on stderr, no traceback."""
+    try:
+        code = app(args=argv, prog_name="dockxai", standalone_mode=False)
+    except TyperException as error:  # bad usage: unknown option, value of the wrong type, ...
+        context = getattr(error, "ctx", None)
+        where = context.command_path if context else "dockxai"
+        _fail(f"{error.format_message().rstrip('.')}; see `{where} --help`", error.exit_code)
+    except DockxaiError as error:
+        _fail(str(error), 1)
+    except (KeyboardInterrupt, Abort):
+        code = 130
+    if code == 130:
+        _fail("interrupted; no partial output was kept", 130)
+    sys.exit(code if isinstance(code, int) else 0)
+
+
+def _fail(message: str, code: int) -> None:
+    print(f"dockxai: error: {message}", file=sys.stderr)
+    sys.exit(code)
