@@ -239,8 +239,8 @@ def evaluate(
     use_one_thread()
     summary = run_evaluate(loaded, options.data_dir, config, quiet=options.quiet)
     table = Table(title=f"closed loop: {episodes} episodes of {seconds} s ({phase})")
-    for column in ("configuration", "collisions", "collision rate (95 %)", "docked", "time to dock (s)", "least d_obs (m)"):
-        table.add_column(column, justify="left" if column == "configuration" else "right")
+    for column in ("configuration", "hits", "collided [95 %]", "docked", "dock (s)", "min d_obs (m)"):
+        table.add_column(column, justify="left" if column == "configuration" else "right", no_wrap=True)
     for row in summary.closed_loop.itertuples(index=False):
         table.add_row(row.configuration, str(row.collisions),
                       f"{row.collision_rate:.0%} [{row.collision_low:.0%}, {row.collision_high:.0%}]",

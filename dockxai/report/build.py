@@ -130,7 +130,7 @@ def ort_sections(document: Document, inputs: Inputs, out: Path) -> None:
         rows = []
         for row in best.itertuples(index=False):
             reference = thesis.ORT_R2[action]
-            rows.append({"depth": int(row.depth), "lambda": row.regression_lambda, "MAE": row.test_mae, "MSE": row.test_mse,
+            rows.append({"depth": int(row.depth), "lambda": f"{row.regression_lambda:g}", "MAE": row.test_mae, "MSE": row.test_mse,
                          "R2": row.test_r2, "thesis R2": reference[row.depth - 1] if row.depth <= len(reference) else np.nan,
                          "collision rate": _percent(rates.get(f"ort:{action}:{int(row.depth)}", np.nan)),
                          **({"thesis collision rate": _percent(thesis.ORT_F3_FAILURE[row.depth - 1])}
@@ -207,7 +207,8 @@ def nnrt_section(document: Document, inputs: Inputs, out: Path) -> None:
             continue
         found = True
         best = metrics[metrics["chosen"]].sort_values("depth")
-        table = best[["depth", "regression_lambda", "test_mae", "test_mse", "test_r2", "fit_seconds"]]
+        table = best[["depth", "regression_lambda", "test_mae", "test_mse", "test_r2", "fit_seconds"]].assign(
+            regression_lambda=best["regression_lambda"].map("{:g}".format))
         caption = f"Best NNRT per depth for {action} (test split)"
         if action == "f3":
             caption += f"; the thesis' best: R2 {thesis.NNRT_F3['r2']}, MAE {thesis.NNRT_F3['mae']}"
