@@ -1,4 +1,5 @@
-"""Closed-loop evaluation speed: about 60 configurations x 100 episodes x 1000 s (target <= 5 min).
+"""Closed-loop evaluation speed: about 60 configurations x 100 episodes x 1000 s (target <= 5 min),
+and how it scales from 100 to 1000 episodes.
 
 Uses the fitted models of `data/` when `make all` has made them; otherwise stand-ins of the same
 prediction cost: the LMT fitted on the dataset (or synthetic data), random ORT-shaped trees of
@@ -100,11 +101,20 @@ def main() -> None:
     for configuration in sample:
         closed_loop(agent, [configuration], eta, nu, target, seconds, quiet=True, description="peer")
     one_at_a_time = (time.perf_counter() - start) / len(sample) * len(configurations)
+    subset = configurations[:: max(1, len(configurations) // 8)][:8]
+    timings = {}
+    for count in (100, 1000):
+        more_eta, more_nu, more_target = start_region("LP4").sample(np.random.default_rng(1), count)
+        start = time.perf_counter()
+        closed_loop(agent, subset, more_eta, more_nu, more_target, seconds, quiet=True, description="scaling")
+        timings[count] = time.perf_counter() - start
     print(f"models: {source}")
     print(f"closed loop, {len(configurations)} configurations x {episodes} episodes x {seconds} s, batched: "
           f"{batched:6.1f} s (target <= 300 s); agent collisions {results.loc[0, 'collisions']}/{episodes}")
     print(f"one configuration at a time (4 timed, scaled): {one_at_a_time:6.1f} s -> batched is "
           f"{one_at_a_time / batched:4.1f} x faster")
+    print(f"scaling, {len(subset)} configurations: 100 episodes {timings[100]:5.1f} s, 1000 episodes {timings[1000]:5.1f} s "
+          f"(ratio {timings[1000] / timings[100]:4.1f}; linear is 10)")
 
 
 if __name__ == "__main__":

@@ -92,3 +92,19 @@ def test_policy_file_round_trip_and_bad_files(tmp_path):
 def test_resume_without_checkpoint_is_an_error(tmp_path):
     with pytest.raises(DockxaiError, match="no checkpoint"):
         training.train(TINY, tmp_path, resume=True, quiet=True)
+
+
+def test_sb3_adapter_resets_finished_vessels_in_the_same_step():
+    from dockxai.agent.vec_env import DockingSB3VecEnv
+    from dockxai.simulation.core import RewardConfig
+
+    venv = DockingSB3VecEnv(3, start_region("LP2"), max_steps=5, reward=RewardConfig(), seed=0)
+    first = venv.reset()
+    for step in range(5):
+        venv.step_async(np.zeros((3, 5)))
+        observation, reward, done, infos = venv.step_wait()
+    assert done.all() and reward.shape == (3,)
+    for i, info in enumerate(infos):
+        assert info["TimeLimit.truncated"] is True and info["episode"]["l"] == 5 and not info["episode"]["collided"]
+        assert not np.allclose(info["terminal_observation"], observation[i])  # a new episode has begun
+    assert first.dtype == np.float32 and observation.shape == (3, 9)

@@ -117,3 +117,15 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, run_cli, arguments, 
     assert message in stderr and "Traceback" not in stderr
     assert len(stderr.strip().splitlines()) == 1
     assert not (tmp_path / "episodes.parquet").exists()
+
+
+def test_an_interrupted_collect_leaves_no_file_and_says_so(agent_path, tmp_path, run_cli, monkeypatch):
+    import dockxai.dataset.collect as stage
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(stage, "rollout", interrupted)
+    code, _, stderr = run_cli("--data-dir", str(tmp_path), "collect", "--agent", str(agent_path), "--episodes", "3")
+    assert code == 130 and "interrupted; no partial output was kept" in stderr
+    assert list(tmp_path.iterdir()) == []
