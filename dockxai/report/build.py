@@ -17,7 +17,6 @@ from dockxai import ACTION_COLUMNS, STATE_COLUMNS, __version__
 from dockxai.report import thesis
 from dockxai.report.document import Document, Figure, Heading, Missing, Paragraph, Table, to_html, to_markdown
 from dockxai.report import figures
-from dockxai.simulation.vessel import physical_actions
 from dockxai.storage import atomic_path, read_provenance
 
 REPORT_DIR = Path("report")

@@ -14,7 +14,7 @@ import numpy as np
 from gymnasium import spaces
 
 from dockxai.simulation.core import DockingCore, DockingCriterion, RewardConfig
-from dockxai.simulation.harbour import BERTH, Harbour
+from dockxai.simulation.harbour import BERTH
 from dockxai.simulation.phases import StartRegion, start_region
 
 # Bounds wide enough for any pose in a harbour a few km across and any speed the thrusters reach.

@@ -202,6 +202,30 @@ def _escape(label: str) -> str:
     return label.replace('"', '\\"')
 
 
+def payload_header(estimator: Any) -> dict[str, Any]:
+    """The fields every payload starts with: params (a random generator saved as None: it does
+    not affect prediction) and the input names and count."""
+    params = estimator.get_params()
+    if not isinstance(params.get("random_state"), (int, type(None))):
+        params["random_state"] = None
+    names = getattr(estimator, "feature_names_in_", None)
+    return {
+        "params": params,
+        "n_features_in": int(estimator.n_features_in_),
+        "feature_names_in": None if names is None else [str(name) for name in names],
+    }
+
+
+def payload_estimator(cls: type, payload: Any, keys: tuple[str, ...]) -> Any:
+    """Check that `payload` has exactly `keys`, and build an unfitted `cls` from its "params"."""
+    payload_fields(payload, keys)
+    params = payload["params"]
+    expected = set(cls().get_params())
+    if not isinstance(params, dict) or set(params) != expected:
+        raise ValueError(f"payload params must be a dict with keys {sorted(expected)}")
+    return cls(**params)
+
+
 def payload_fields(payload: Any, keys: tuple[str, ...]) -> None:
     """Raise ValueError unless `payload` is a dict with exactly `keys`."""
     if not isinstance(payload, dict):

@@ -47,7 +47,7 @@ from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted, column_or_1d, validate_data
 
-from dockxai.trees.export import payload_count, payload_fields, payload_floats, payload_names
+from dockxai.trees.export import payload_count, payload_estimator, payload_floats, payload_header, payload_names
 
 MAX_DEPTH = 8
 """Deepest tree accepted. The annealing solves all 2^D * (D + 1) leaf coefficients jointly, so its
@@ -233,14 +233,8 @@ class NNRTRegressor(RegressorMixin, BaseEstimator):
     def to_payload(self) -> dict[str, Any]:
         """Everything needed to predict, as plain JSON-able values (see `dockxai.trees.export`)."""
         check_is_fitted(self)
-        params = self.get_params()
-        if not isinstance(params["random_state"], (Integral, type(None))):
-            params["random_state"] = None  # a generator object does not affect prediction
-        names = getattr(self, "feature_names_in_", None)
         return {
-            "params": params,
-            "n_features_in": int(self.n_features_in_),
-            "feature_names_in": None if names is None else [str(name) for name in names],
+            **payload_header(self),
             "n_outputs": 1,
             "output_names": self.output_names_,
             "input_min": self.input_min_.tolist(),
@@ -257,11 +251,7 @@ class NNRTRegressor(RegressorMixin, BaseEstimator):
     @classmethod
     def from_payload(cls, payload: dict[str, Any]) -> NNRTRegressor:
         """A fitted model from `to_payload` output; raises ValueError if anything is malformed."""
-        payload_fields(payload, _PAYLOAD_KEYS)
-        params = payload["params"]
-        if not isinstance(params, dict) or set(params) != set(cls().get_params()):
-            raise ValueError(f"payload params must be a dict with keys {sorted(cls().get_params())}")
-        model = cls(**params)
+        model = payload_estimator(cls, payload, _PAYLOAD_KEYS)
         model._check_parameters()
         n_features = payload_count(payload, "n_features_in")
         if payload_count(payload, "n_outputs") != 1:

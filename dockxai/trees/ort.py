@@ -47,7 +47,7 @@ from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted, validate_data
 
-from dockxai.trees.export import payload_count, payload_fields, payload_names
+from dockxai.trees.export import payload_count, payload_estimator, payload_header, payload_names
 from dockxai.trees.lasso import lasso_gram, lasso_lower_bound, least_squares_gram
 from dockxai.trees.lmt import bin_thresholds
 from dockxai.trees.structure import LEAF, TreeArrays
@@ -1151,14 +1151,8 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
     def to_payload(self) -> dict[str, Any]:
         """JSON-able dict with everything needed to predict (see dockxai.trees.export)."""
         check_is_fitted(self, "tree_")
-        params = self.get_params()
-        if not isinstance(params["random_state"], (Integral, type(None))):
-            params["random_state"] = None  # a generator object does not affect prediction
-        names = getattr(self, "feature_names_in_", None)
         return {
-            "params": params,
-            "n_features_in": int(self.n_features_in_),
-            "feature_names_in": None if names is None else [str(name) for name in names],
+            **payload_header(self),
             "n_outputs": 1,
             "output_names": self.output_names_,
             "cp": float(self.cp_),
@@ -1169,11 +1163,7 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
     @classmethod
     def from_payload(cls, payload: dict[str, Any]) -> OptimalTreeRegressor:
         """A fitted estimator from `to_payload` output; ValueError if the payload is malformed."""
-        payload_fields(payload, _PAYLOAD_KEYS)
-        params = payload["params"]
-        if not isinstance(params, dict) or set(params) != set(cls().get_params()):
-            raise ValueError(f"payload params must be a dict with keys {sorted(cls().get_params())}")
-        model = cls(**params)
+        model = payload_estimator(cls, payload, _PAYLOAD_KEYS)
         model._check_parameters()
         n_features = payload_count(payload, "n_features_in")
         if payload_count(payload, "n_outputs") != 1:
