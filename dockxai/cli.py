@@ -127,14 +127,13 @@ def simulate(
         from dockxai.evaluation.models import GroupedController, ModelLibrary, parse_replacement
 
         configuration = parse_replacement(replace, ModelLibrary(options.data_dir), partial(best_depth, options.data_dir))
-        controller, label = GroupedController(loaded.policy.act, [configuration], 1), configuration.name
+        vessels = episodes if episodes is not None else 1
+        controller, label = GroupedController(loaded.policy.act, [configuration], vessels), configuration.name
     out_dir = options.data_dir / "simulate"
     table = Table(title="simulate")
     table.add_column("quantity")
     table.add_column("value", justify="right")
     if episodes is not None:
-        if replace:
-            controller = GroupedController(loaded.policy.act, [configuration], episodes)
         summary = simulate_episodes(loaded, controller, episodes, phase, steps, out_dir, label=label, seed=options.seed, quiet=options.quiet)
         table.add_row("episodes", f"{episodes} ({phase}, {steps} s)")
         table.add_row("collided (95 % Wilson)", _rate(summary["collided"]))

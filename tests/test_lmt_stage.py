@@ -3,40 +3,17 @@
 import json
 
 import numpy as np
-import pandas as pd
 import pytest
 from sklearn.metrics import mean_absolute_error, mean_squared_error, r2_score
 
-from dockxai import ACTION_COLUMNS, POSE_COLUMNS, STATE_COLUMNS
+from dockxai import ACTION_COLUMNS, STATE_COLUMNS
 from dockxai.cli import main
 from dockxai.dataset import episodes_path
 from dockxai.errors import DockxaiError
-from dockxai.storage import file_hash, provenance, read_provenance, read_table, write_table
+from dockxai.storage import file_hash, read_provenance, read_table
 from dockxai.trees import LinearModelTreeRegressor, load_model
 from dockxai.trees.lmt_stage import fit_lmt
-
-
-def episodes_table(seed=0, rows_per_episode=150, splits=("train",) * 6 + ("validation", "test")):
-    """Episodes in the schema `dockxai collect` writes; actions a smooth function of the states."""
-    rng = np.random.default_rng(seed)
-    frames = []
-    for episode, split in enumerate(splits):
-        states = rng.normal(size=(rows_per_episode, len(STATE_COLUMNS))) * [100, 100, 0, 1, 0.2, 0.01, 50, 1, 1]
-        states[:, 2] = rng.integers(0, 2, rows_per_episode)
-        actions = np.tanh(states @ rng.normal(size=(len(STATE_COLUMNS), len(ACTION_COLUMNS))) / 50)
-        frame = pd.DataFrame(states, columns=list(STATE_COLUMNS))
-        frame[list(ACTION_COLUMNS)] = actions
-        frame[list(POSE_COLUMNS)] = rng.normal(size=(rows_per_episode, 3))
-        frame.insert(0, "episode", np.int64(episode))
-        frame.insert(1, "t", np.arange(rows_per_episode, dtype=np.int64))
-        frame.insert(2, "split", split)
-        frame["collided"] = False
-        frames.append(frame)
-    return pd.concat(frames, ignore_index=True)
-
-
-def write_episodes(data_dir, frame):
-    return write_table(frame, episodes_path(data_dir), provenance("collect", seed=0))
+from tests.synthetic_episodes import episodes_table, write_episodes
 
 
 @pytest.fixture()

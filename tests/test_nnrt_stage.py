@@ -7,39 +7,28 @@ import pandas as pd
 import pytest
 from sklearn.metrics import mean_absolute_error, mean_squared_error, r2_score
 
-from dockxai import ACTION_COLUMNS, POSE_COLUMNS, STATE_COLUMNS
+from dockxai import ACTION_COLUMNS, STATE_COLUMNS
 from dockxai.cli import main
 from dockxai.dataset import episodes_path
 from dockxai.errors import DockxaiError
 from dockxai.storage import file_hash, provenance, read_provenance, read_table, write_table
 from dockxai.trees import NNRTRegressor, load_model
 from dockxai.trees.nnrt_stage import LOSS_COLUMNS, METRIC_COLUMNS, fit_nnrt
+from tests.synthetic_episodes import episodes_table as synthetic_table
+from tests.synthetic_episodes import write_episodes
 
 TINY = dict(n_inits=2, routing_steps=30, max_epochs=5)
 """Just enough training to exercise the stage in seconds."""
 
 
-def episodes_table(seed=0, rows_per_episode=120, splits=("train",) * 5 + ("validation", "test")):
-    """Episodes in the schema `dockxai collect` writes; actions smooth functions of the states."""
-    rng = np.random.default_rng(seed)
-    frames = []
-    for episode, split in enumerate(splits):
-        states = rng.normal(size=(rows_per_episode, len(STATE_COLUMNS))) * [100, 100, 0, 1, 0.2, 0.01, 50, 1, 1]
-        states[:, 2] = rng.integers(0, 2, rows_per_episode)
-        frame = pd.DataFrame(states, columns=list(STATE_COLUMNS))
-        frame[list(ACTION_COLUMNS)] = np.tanh(states @ rng.normal(size=(len(STATE_COLUMNS), len(ACTION_COLUMNS))) / 50)
-        frame[list(POSE_COLUMNS)] = rng.normal(size=(rows_per_episode, 3))
-        frame.insert(0, "episode", np.int64(episode))
-        frame.insert(1, "t", np.arange(rows_per_episode, dtype=np.int64))
-        frame.insert(2, "split", split)
-        frame["collided"] = False
-        frames.append(frame)
-    return pd.concat(frames, ignore_index=True)
+def episodes_table(seed=0, splits=("train",) * 5 + ("validation", "test")):
+    """The shared synthetic table, a little smaller: the NNRT stage fits many restarts."""
+    return synthetic_table(seed, rows_per_episode=120, splits=splits)
 
 
 @pytest.fixture()
 def data_dir(tmp_path):
-    write_table(episodes_table(), episodes_path(tmp_path), provenance("collect", seed=0))
+    write_episodes(tmp_path, episodes_table())
     return tmp_path
 
 

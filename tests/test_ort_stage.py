@@ -13,7 +13,7 @@ from dockxai.storage import file_hash, read_provenance, read_table
 from dockxai.trees import OptimalTreeRegressor, load_model
 from dockxai.trees.ort_stage import LOG_COLUMNS, fit_ort
 from dockxai.trees.stages import parse_lambdas
-from tests.test_lmt_stage import episodes_table, write_episodes
+from tests.synthetic_episodes import episodes_table, write_episodes
 
 
 @pytest.fixture()

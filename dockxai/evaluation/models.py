@@ -99,12 +99,14 @@ class ActionModel:
 
 
 class ModelLibrary:
-    """Loads each model file once and checks that it reads the simulator's nine states."""
+    """Loads each model file once, checks that it reads the simulator's nine states, and hands
+    out one ActionModel per model and action (so the raw-unit tree is built once)."""
 
     def __init__(self, data_dir: Path) -> None:
         self.data_dir = Path(data_dir)
         self.refs = find_models(self.data_dir)
         self._loaded: dict[Path, object] = {}
+        self._models: dict[tuple[Path, str], ActionModel] = {}
 
     def available(self, kind: str, action: str) -> list[int]:
         return [r.depth for r in self.refs if r.kind == kind and r.action == action]
@@ -127,10 +129,12 @@ class ModelLibrary:
                 raise DockxaiError(f"no {kind.upper()} of depth {depth} for {action} (fitted depths: {have}); "
                                    f"run `dockxai fit-{kind} --action {action}`")
             ref = next(r for r in self.refs if r.kind == kind and r.action == action and r.depth == depth)
-        estimator = self._load(ref)
-        outputs = getattr(estimator, "output_names_", None)
-        column = list(outputs).index(action) if outputs and action in outputs else (ACTION_COLUMNS.index(action) if kind == "lmt" else 0)
-        return ActionModel(ref, action, estimator, column)
+        if (ref.path, action) not in self._models:
+            estimator = self._load(ref)
+            outputs = getattr(estimator, "output_names_", None)
+            column = list(outputs).index(action) if outputs and action in outputs else (ACTION_COLUMNS.index(action) if kind == "lmt" else 0)
+            self._models[ref.path, action] = ActionModel(ref, action, estimator, column)
+        return self._models[ref.path, action]
 
     def _load(self, ref: ModelRef) -> object:
         if ref.path not in self._loaded:
