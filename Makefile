@@ -26,7 +26,7 @@ NNRT := $(foreach a,$(ACTIONS),$(DATA)/metrics/nnrt_$(a).parquet)
 EVALUATION := $(DATA)/evaluation/closed_loop.parquet
 REPORT := $(DATA)/report/index.html
 
-.PHONY: install test bench all agent docs clean
+.PHONY: install test lint bench all agent docs clean
 
 install: $(STAMP)
 
@@ -40,6 +40,9 @@ $(STAMP): pyproject.toml
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+lint: $(STAMP)
+	$(BIN)/ruff check dockxai tests bench docs
 
 bench: $(STAMP)
 	@for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
@@ -73,6 +76,7 @@ agent: $(STAMP)
 
 docs: $(STAMP)
 	$(BIN)/python docs/generate_cli_reference.py
+	$(BIN)/python docs/generate_schemas.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache build *.egg-info

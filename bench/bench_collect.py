@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
 from dockxai.agent.policy import load_policy, use_one_thread
-from dockxai.dataset.collect import CollectConfig, collect
+from dockxai.layout import DataDir
 from dockxai.simulation import DockingEnv, start_region
+from dockxai.stages import collect
 
 
 def one_at_a_time(agent, episodes: int, seconds: int) -> float:
@@ -33,12 +33,13 @@ def main() -> None:
     agent = load_policy()
     with tempfile.TemporaryDirectory() as folder:
         start = time.perf_counter()
-        _, summary, _ = collect(agent, CollectConfig(episodes=500), Path(folder), quiet=True)
+        summary = collect.run(collect.Config(episodes=500), DataDir(folder), quiet=True).table
         batched = time.perf_counter() - start
     peer = one_at_a_time(agent, 10, 500) * 50
     samples = int(summary.loc[summary["split"] == "all", "samples"].iloc[0])
     print(f"collect --episodes 500 (batched): {batched:6.1f} s for {samples:,} samples (target <= 60 s)")
-    print(f"one vessel at a time (gymnasium, 10 episodes scaled to 500): {peer:6.1f} s  -> batched is {peer / batched:5.1f} x faster")
+    print(f"one vessel at a time (gymnasium, 10 episodes scaled to 500): {peer:6.1f} s  "
+          f"-> batched is {peer / batched:5.1f} x faster")
 
 
 if __name__ == "__main__":

@@ -22,8 +22,9 @@ from synthetic import docking_like  # noqa: E402
 
 from dockxai import ACTION_COLUMNS, STATE_COLUMNS  # noqa: E402
 from dockxai.agent.policy import load_policy, use_one_thread  # noqa: E402
-from dockxai.evaluation.evaluate import closed_loop, single_configurations  # noqa: E402
-from dockxai.evaluation.models import ActionModel, Configuration, ModelLibrary, ModelRef  # noqa: E402
+from dockxai.evaluation.closed_loop import closed_loop, single_configurations  # noqa: E402
+from dockxai.evaluation.models import ActionModel, Configuration, ModelLibrary  # noqa: E402
+from dockxai.layout import DataDir, ModelRef  # noqa: E402
 from dockxai.simulation.phases import start_region  # noqa: E402
 from dockxai.trees.lmt import LinearModelTreeRegressor  # noqa: E402
 from dockxai.trees.nnrt import NNRTRegressor  # noqa: E402
@@ -76,15 +77,17 @@ def stand_in_configurations() -> list[Configuration]:
         nnrt = NNRTRegressor(max_depth=depth, n_inits=1, routing_steps=5, max_epochs=1, random_state=0)
         nnrt.fit(X[subset], Y[subset, 2])
         for action in ACTION_COLUMNS:
-            configurations.append(Configuration(f"nnrt:{action}:{depth}", {action: ActionModel(ModelRef("nnrt", action, depth, None), action, nnrt)}))
-    configurations.append(Configuration("ort:all:chosen", {a: configurations[8 + 10 * j + 7].models[a] for j, a in enumerate(ACTION_COLUMNS)}))
+            model = ActionModel(ModelRef("nnrt", action, depth, None), action, nnrt)
+            configurations.append(Configuration(f"nnrt:{action}:{depth}", {action: model}))
+    chosen = {a: configurations[8 + 10 * j + 7].models[a] for j, a in enumerate(ACTION_COLUMNS)}
+    configurations.append(Configuration("ort:all:chosen", chosen))
     return configurations
 
 
 def main() -> None:
     use_one_thread()
     agent = load_policy()
-    library = ModelLibrary(DATA)
+    library = ModelLibrary(DataDir(DATA))
     if len(library.refs) >= 50:
         configurations = single_configurations(library)
         source = f"fitted models of {DATA}"

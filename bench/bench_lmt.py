@@ -33,9 +33,10 @@ DATA = Path(__file__).parents[1] / "data"
 def load_data() -> tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(description, X_train, Y_train, X_test, Y_test)."""
     if (DATA / "episodes.parquet").exists():
-        from dockxai.dataset import load_episodes, split_arrays
+        from dockxai.dataset import split_arrays
+        from dockxai.layout import DataDir
 
-        episodes = load_episodes(DATA)
+        episodes = DataDir(DATA).episodes.read()
         return ("data/episodes.parquet", *split_arrays(episodes, "train"), *split_arrays(episodes, "test"))
     X_train, Y_train = docking_like(194_000, seed=0)
     X_test, Y_test = docking_like(40_000, seed=1)

@@ -35,9 +35,10 @@ Splits = dict[str, tuple[np.ndarray, np.ndarray]]
 def load_data() -> tuple[str, Splits]:
     """(description, {split: (X, y)}) for the train, validation and test splits of f3."""
     if (DATA / "episodes.parquet").exists():
-        from dockxai.dataset import load_episodes, split_arrays
+        from dockxai.dataset import split_arrays
+        from dockxai.layout import DataDir
 
-        episodes = load_episodes(DATA)
+        episodes = DataDir(DATA).episodes.read()
         splits = {name: split_arrays(episodes, name, (ACTION,)) for name in ("train", "validation", "test")}
         return "data/episodes.parquet", {name: (X, Y[:, 0]) for name, (X, Y) in splits.items()}
     X, Y = docking_like(194_000, seed=0)

@@ -26,10 +26,11 @@ sys.path.insert(0, str(Path(__file__).parent))
 from synthetic import docking_like  # noqa: E402
 
 from dockxai import ACTION_COLUMNS, POSE_COLUMNS, STATE_COLUMNS  # noqa: E402
-from dockxai.dataset import episodes_path, load_episodes, split_arrays  # noqa: E402
-from dockxai.storage import provenance, write_table  # noqa: E402
+from dockxai.dataset import split_arrays  # noqa: E402
+from dockxai.layout import TABLES, DataDir  # noqa: E402
+from dockxai.stages import fit_ort  # noqa: E402
+from dockxai.storage import provenance  # noqa: E402
 from dockxai.trees import LinearModelTreeRegressor, OptimalTreeRegressor  # noqa: E402
-from dockxai.trees.ort_stage import DEFAULT_LAMBDAS, fit_ort  # noqa: E402
 
 DATA = Path(__file__).parents[1] / "data"
 ACTION = "f3"
@@ -52,16 +53,17 @@ def synthetic_episodes(n_rows: int, n_episodes: int = 500) -> pd.DataFrame:
     split = np.select([episode < 0.80 * n_episodes, episode < 0.85 * n_episodes], ["train", "validation"], "test")
     frame.insert(2, "split", split)
     frame["collided"] = False
-    return frame
+    frame["docked"] = False
+    return frame[list(TABLES["episodes"].schema)]
 
 
 def prepare(data_dir: Path, quick: bool) -> str:
     """Put an episodes table into data_dir; returns where it came from."""
     if (DATA / "episodes.parquet").exists() and not quick:
-        shutil.copy(DATA / "episodes.parquet", episodes_path(data_dir))
+        shutil.copy(DATA / "episodes.parquet", DataDir(data_dir).episodes.path)
         return "copy of data/episodes.parquet"
     n_rows = 30_000 if quick else 194_000
-    write_table(synthetic_episodes(n_rows), episodes_path(data_dir), provenance("bench", seed=0))
+    DataDir(data_dir).episodes.write(synthetic_episodes(n_rows), provenance("bench", seed=0))
     return f"synthetic docking_like, {n_rows} rows"
 
 
@@ -89,14 +91,15 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as temporary:
         data_dir = Path(temporary)
         source = prepare(data_dir, quick)
-        episodes = load_episodes(data_dir)
+        episodes = DataDir(data_dir).episodes.read()
         X, Y = split_arrays(episodes, "train", (ACTION,))
         X_val, Y_val = split_arrays(episodes, "validation", (ACTION,))
         y, y_val = Y[:, 0], Y_val[:, 0]
         print(f"data: {source}; train {X.shape[0]} rows, validation {X_val.shape[0]}; action {ACTION}; "
-              f"{RESTARTS} restarts, {len(DEFAULT_LAMBDAS)} lambdas, --jobs {JOBS}", flush=True)
+              f"{RESTARTS} restarts, {len(fit_ort.Config.lambdas)} lambdas, --jobs {JOBS}", flush=True)
         started = time.perf_counter()
-        log = fit_ort(data_dir, action=ACTION, max_depth=max_depth, restarts=RESTARTS, jobs=JOBS, quiet=True)[ACTION]
+        config = fit_ort.Config(action=ACTION, max_depth=max_depth, restarts=RESTARTS, jobs=JOBS)
+        log = fit_ort.run(config, DataDir(data_dir), quiet=True).logs[ACTION]
         total = time.perf_counter() - started
 
     print(f"\n{'depth':>5} {'ORT s':>8} {'ORT R2':>8} {'lambda':>7} {'leaves':>6} | {'LightGBM s':>10} {'R2':>7} "
@@ -112,7 +115,7 @@ def main() -> None:
               flush=True)
     print("(ORT s: fit seconds of all lambdas of the depth, summed over the two workers; ratio: ORT s / peer s;\n"
           " LightGBM's linear leaves use only the features split on along the leaf's path)")
-    print(f"\nfit-ort {ACTION}, depths 1..{max_depth} x {len(DEFAULT_LAMBDAS)} lambdas: {total:.0f} s wall "
+    print(f"\nfit-ort {ACTION}, depths 1..{max_depth} x {len(fit_ort.Config.lambdas)} lambdas: {total:.0f} s wall "
           f"(target <= {TARGET_SECONDS:.0f} s: {'met' if total <= TARGET_SECONDS else 'NOT met'})", flush=True)
 
     print("\ngrowth with rows: one ORT fit (lambda 1e-4, cp tuned, "

@@ -1,17 +1,26 @@
-"""The `dockxai` command line: parses options and hands them to the stage modules."""
+"""The `dockxai` command line: each command parses its options into its stage's Config, runs the
+stage (`dockxai.stages.<command>.run`) and prints the result through `show`.
+
+Option defaults and help texts come from the Config fields (`option`), so a default lives in one
+place; the checks of the values are the Config's too.
+"""
 
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass
+from dataclasses import MISSING, dataclass, fields
 from pathlib import Path
+from typing import Any
 
-import numpy as np
 import typer
 from typer.exceptions import Abort, TyperException
 
 from dockxai import __version__
 from dockxai.errors import DockxaiError
+from dockxai.layout import DataDir
+from dockxai.stages import collect, evaluate, fit_lmt, fit_nnrt, fit_ort, report, simulate, train_agent
+from dockxai.stages._config import field_docs, number_list, parse_names, parse_numbers
+from dockxai.stages._output import Output
 
 app = typer.Typer(
     name="dockxai",
@@ -21,12 +30,15 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
+PIPE_WIDTH = 1000
+"""Console width when stdout is not a terminal: tables in logs keep every digit."""
+
 
 @dataclass(frozen=True)
 class Settings:
     """Options shared by every subcommand."""
 
-    data_dir: Path
+    data: DataDir
     seed: int
     quiet: bool
 
@@ -34,6 +46,30 @@ class Settings:
 def settings(context: typer.Context) -> Settings:
     """The global options of the current invocation."""
     return context.find_root().obj
+
+
+def option(config: type, name: str, *flags: str, default: Any = MISSING, **kwargs: Any) -> Any:
+    """A Typer option whose default (unless given) and help are those of a Config field."""
+    field = next(f for f in fields(config) if f.name == name)
+    return typer.Option(field.default if default is MISSING else default, *flags, help=field_docs(config)[name], **kwargs)
+
+
+def show(output: Output) -> None:
+    """Print a stage's result: tables with rich (full values when stdout is not a terminal), lines as text."""
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console() if sys.stdout.isatty() else Console(width=PIPE_WIDTH)
+    for item in output:
+        if isinstance(item, str):
+            typer.echo(item)
+            continue
+        table = Table(title=item.title)
+        for k, column in enumerate(item.columns):
+            table.add_column(column, justify="left" if k < item.labels else "right", overflow="fold")
+        for row in item.rows:
+            table.add_row(*row)
+        console.print(table)
 
 
 def _version(value: bool) -> None:
@@ -51,274 +87,136 @@ def main_options(
     version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version."),
 ) -> None:
     """Global options come before the subcommand: dockxai --data-dir D --seed 3 collect ..."""
-    context.obj = Settings(data_dir=data_dir, seed=seed, quiet=quiet)
-
-
-def _parse_numbers(text: str, names: str, option: str) -> tuple[float, ...]:
-    count = len(names.split(","))
-    try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        values = ()
-    if len(values) != count:
-        raise DockxaiError(f"{option} needs {count} comma-separated numbers {names}, got '{text}'")
-    return values
-
-
-def _rate(summary: dict) -> str:
-    return f"{summary['rate']:.1%} [{summary['low']:.1%}, {summary['high']:.1%}]"
+    context.obj = Settings(data=DataDir(data_dir), seed=seed, quiet=quiet)
 
 
 @app.command("train-agent")
-def train_agent(
+def train_agent_command(
     context: typer.Context,
-    out: Path = typer.Option(None, help="Folder for checkpoint, log and agent.pt [default: DATA_DIR/agent]."),
-    phases: str = typer.Option("LP1,LP2,LP3,LP4", help="Learning phases to run, in order."),
-    activation: str = typer.Option("relu", help="Hidden activation: relu (thesis) or tanh (original code)."),
-    steps_scale: float = typer.Option(1.0, help="Multiply every phase's step budget (tests use tiny values)."),
-    vessels: int = typer.Option(64, min=1, help="Vessels simulated in parallel."),
-    threads: int = typer.Option(1, min=1, help="torch threads (1 measured faster on 2 cores)."),
+    out: Path = option(train_agent.Config, "out"),
+    phases: str = option(train_agent.Config, "phases", default=",".join(train_agent.Config.phases)),
+    activation: str = option(train_agent.Config, "activation"),
+    steps_scale: float = option(train_agent.Config, "steps_scale"),
+    vessels: int = option(train_agent.Config, "vessels"),
+    threads: int = option(train_agent.Config, "threads"),
     resume: bool = typer.Option(False, help="Continue from the folder's checkpoint."),
 ) -> None:
     """Train the PPO docking agent through learning phases LP1 -> LP4; export a weights-only file."""
-    from dataclasses import replace
-
-    from dockxai.agent.train import DEFAULT_PLAN, TrainConfig, train
-
     options = settings(context)
-    if steps_scale <= 0:
-        raise DockxaiError(f"--steps-scale must be positive, got {steps_scale}")
-    if activation not in ("relu", "tanh"):
-        raise DockxaiError(f"unknown --activation '{activation}'; valid: relu, tanh")
-    plan = tuple(replace(p, steps=max(1, int(p.steps * steps_scale))) for p in DEFAULT_PLAN)
-    config = TrainConfig(plan=plan, activation=activation, n_vessels=vessels, torch_threads=threads, seed=options.seed,
-                         chunk_steps=max(vessels, int(TrainConfig.chunk_steps * min(1.0, steps_scale))))
-    selected = tuple(p.strip().upper() for p in phases.split(",") if p.strip())
-    path = train(config, out or options.data_dir / "agent", resume=resume, quiet=options.quiet, phases=selected)
-    typer.echo(f"agent written to {path}")
+    config = train_agent.Config(out=out, phases=tuple(p.upper() for p in parse_names(phases)), activation=activation,
+                                steps_scale=steps_scale, vessels=vessels, threads=threads, seed=options.seed)
+    show(train_agent.run(config, options.data, resume=resume, quiet=options.quiet).output())
 
 
-@app.command()
-def simulate(
+@app.command("simulate")
+def simulate_command(
     context: typer.Context,
-    agent: Path = typer.Option(None, help="Agent file [default: the shipped agent]."),
-    pose: str = typer.Option(None, help="Start state x,y,psi,u,v,r [default: thesis Table 4.1]."),
-    steps: int = typer.Option(1000, help="Episode length (s)."),
-    episodes: int = typer.Option(None, help="Run this many random starts instead of one pose."),
-    phase: str = typer.Option("LP4", help="Learning phase whose starts --episodes draws."),
-    replace: str = typer.Option("", help="Trees that drive actions instead of the agent: f3=ort:8, all=ort:best, all=lmt, f1=nnrt:2."),
+    agent: Path = option(simulate.Config, "agent"),
+    pose: str = option(simulate.Config, "pose"),
+    seconds: int = option(simulate.Config, "seconds"),
+    steps: int = typer.Option(None, "--steps", hidden=True, help="Old name of --seconds."),
+    episodes: int = option(simulate.Config, "episodes"),
+    phase: str = option(simulate.Config, "phase"),
+    replace: str = option(simulate.Config, "replace"),
 ) -> None:
     """Run the agent (or trees in its place) for one episode (trace + plots) or over many random starts."""
-    from rich.console import Console
-    from rich.table import Table
-
-    from dockxai.agent.policy import load_policy, use_one_thread
-    from dockxai.evaluation.simulate import simulate_episodes, simulate_pose
-    from dockxai.simulation.phases import TABLE_4_1_POSE
-
     options = settings(context)
-    loaded = load_policy(agent)
-    use_one_thread()
-    controller, label = loaded.policy.act, "agent"
-    if replace:
-        from functools import partial
-
-        from dockxai.evaluation.evaluate import best_depth
-        from dockxai.evaluation.models import GroupedController, ModelLibrary, parse_replacement
-
-        configuration = parse_replacement(replace, ModelLibrary(options.data_dir), partial(best_depth, options.data_dir))
-        vessels = episodes if episodes is not None else 1
-        controller, label = GroupedController(loaded.policy.act, [configuration], vessels), configuration.name
-    out_dir = options.data_dir / "simulate"
-    table = Table(title="simulate")
-    table.add_column("quantity")
-    table.add_column("value", justify="right")
-    if episodes is not None:
-        summary = simulate_episodes(loaded, controller, episodes, phase, steps, out_dir, label=label, seed=options.seed, quiet=options.quiet)
-        table.add_row("episodes", f"{episodes} ({phase}, {steps} s)")
-        table.add_row("collided (95 % Wilson)", _rate(summary["collided"]))
-        table.add_row("docked (95 % Wilson)", _rate(summary["docked"]))
-        table.add_row("mean time to dock (s)", f"{summary['mean_time_to_dock']:.0f}")
-        table.add_row("written", str(summary["path"]))
-    else:
-        start = _parse_numbers(pose, "x,y,psi,u,v,r", "--pose") if pose else TABLE_4_1_POSE
-        result = simulate_pose(loaded, controller, start, steps, out_dir, label=label, seed=options.seed, quiet=options.quiet)
-        table.add_row("collided", str(result.collided))
-        table.add_row("docked", str(result.docked))
-        table.add_row("time to dock (s)", "-" if np.isnan(result.time_to_dock) else f"{result.time_to_dock:.0f}")
-        table.add_row("least d_obs (m)", f"{result.least_d_obs:.2f}")
-        table.add_row("written", str(result.trace_path.parent))
-    Console().print(table)
+    config = simulate.Config(agent=agent, pose=simulate.parse_pose(pose) if pose else None,
+                             seconds=steps if steps is not None else seconds, episodes=episodes, phase=phase.upper(),
+                             replace=replace, seed=options.seed)
+    show(simulate.run(config, options.data, quiet=options.quiet).output())
 
 
-@app.command()
-def collect(
+@app.command("collect")
+def collect_command(
     context: typer.Context,
-    episodes: int = typer.Option(500, help="Number of episodes."),
-    seconds: int = typer.Option(500, help="Episode length at 1 Hz (s)."),
-    phase: str = typer.Option("LP4", help="Learning phase whose start region gives the starts."),
-    split: str = typer.Option("80/5/15", help="Percent of whole episodes in train/validation/test."),
-    agent: Path = typer.Option(None, help="Agent file [default: the shipped agent]."),
+    episodes: int = option(collect.Config, "episodes"),
+    seconds: int = option(collect.Config, "seconds"),
+    phase: str = option(collect.Config, "phase"),
+    split: str = option(collect.Config, "split", default=collect.split_text(collect.Config.split)),
+    agent: Path = option(collect.Config, "agent"),
     force: bool = typer.Option(False, help="Overwrite an existing dataset."),
 ) -> None:
     """Record the agent's actions over random starts into DATA_DIR/episodes.parquet."""
-    from rich.console import Console
-    from rich.table import Table
-
-    from dockxai.agent.policy import load_policy, use_one_thread
-    from dockxai.dataset.collect import CollectConfig, check_config, collect as run_collect, parse_split
-
     options = settings(context)
-    config = CollectConfig(episodes=episodes, seconds=seconds, phase=phase.upper(), split=parse_split(split), seed=options.seed)
-    check_config(config)
-    use_one_thread()
-    path, summary, reused = run_collect(load_policy(agent), config, options.data_dir, force=force, quiet=options.quiet)
-    table = Table(title=f"{path} ({'up to date, reused' if reused else 'written'})")
-    for column in summary.columns:
-        table.add_column(column, justify="left" if column == "split" else "right")
-    for row in summary.itertuples(index=False):
-        table.add_row(*(f"{v:.2%}" if isinstance(v, float) else str(v) for v in row))
-    Console().print(table)
+    config = collect.Config(episodes=episodes, seconds=seconds, phase=phase.upper(), split=collect.parse_split(split),
+                            seed=options.seed, agent=agent)
+    show(collect.run(config, options.data, force=force, quiet=options.quiet).output())
 
 
 @app.command("fit-lmt")
 def fit_lmt_command(
     context: typer.Context,
-    max_leaves: int = typer.Option(681, help="Leaves to grow (the thesis' tree has 681)."),
-    min_samples_leaf: int = typer.Option(50, help="Fewest training samples in a leaf."),
-    n_thresholds: int = typer.Option(32, help="Random candidate thresholds per feature per node; 0 tries every bin edge."),
-    max_bins: int = typer.Option(255, help="Quantile bins per state."),
-    max_depth: int = typer.Option(0, help="Deepest allowed leaf; 0 for no limit."),
-    ridge: float = typer.Option(1e-2, help="Ridge penalty per sample on each slope (z units)."),
+    max_leaves: int = option(fit_lmt.Config, "max_leaves"),
+    min_samples_leaf: int = option(fit_lmt.Config, "min_samples_leaf"),
+    n_thresholds: int = option(fit_lmt.Config, "n_thresholds"),
+    max_bins: int = option(fit_lmt.Config, "max_bins"),
+    max_depth: int = option(fit_lmt.Config, "max_depth"),
+    ridge: float = option(fit_lmt.Config, "ridge"),
 ) -> None:
     """Grow one Linear Model Tree for all five actions; writes DATA_DIR/models/lmt.json and metrics/lmt.parquet."""
-    from rich.console import Console
-    from rich.table import Table
-
-    from dockxai.trees.lmt_stage import fit_lmt
-
     options = settings(context)
-    for name, value in (("--n-thresholds", n_thresholds), ("--max-depth", max_depth)):
-        if value < 0:
-            raise DockxaiError(f"{name} must be 0 or more, got {value}")
-    summary = fit_lmt(
-        options.data_dir, seed=options.seed, quiet=options.quiet, max_leaves=max_leaves,
-        min_samples_leaf=min_samples_leaf, n_thresholds=n_thresholds or None, max_bins=max_bins,
-        max_depth=max_depth or None, ridge=ridge,
-    )
-    table = Table(title=f"{summary.model_path}: {summary.n_leaves} leaves, depth {summary.max_depth}, "
-                        f"fitted in {summary.fit_seconds:.1f} s")
-    for column in ("split", "action", "mae", "mse", "r2"):
-        table.add_column(column, justify="left" if column in ("split", "action") else "right")
-    for row in summary.metrics.itertuples(index=False):
-        table.add_row(row.split, row.action, f"{row.mae:.4f}", f"{row.mse:.4f}", f"{row.r2:.4f}")
-    Console().print(table)
-
-
-@app.command()
-def evaluate(
-    context: typer.Context,
-    episodes: int = typer.Option(100, help="Random starts shared by every configuration (paired comparison)."),
-    seconds: int = typer.Option(1000, help="Episode length (s)."),
-    phase: str = typer.Option("LP4", help="Learning phase whose start region gives the starts."),
-    only: str = typer.Option("", help="Comma list of configuration names or patterns, e.g. agent,lmt:all,ort:f3:*"),
-    agent: Path = typer.Option(None, help="Agent file [default: the shipped agent]."),
-) -> None:
-    """Judge every fitted model offline (test split) and in closed loop; trace the Table 4.1 scenario."""
-    from rich.console import Console
-    from rich.table import Table
-
-    from dockxai.agent.policy import load_policy, use_one_thread
-    from dockxai.evaluation.evaluate import EvaluateConfig, evaluate as run_evaluate
-
-    options = settings(context)
-    config = EvaluateConfig(episodes=episodes, seconds=seconds, phase=phase.upper(), seed=options.seed,
-                            only=tuple(p.strip() for p in only.split(",") if p.strip()))
-    loaded = load_policy(agent)
-    use_one_thread()
-    summary = run_evaluate(loaded, options.data_dir, config, quiet=options.quiet)
-    table = Table(title=f"closed loop: {episodes} episodes of {seconds} s ({phase})")
-    for column in ("configuration", "hits", "collided [95 %]", "docked", "dock (s)", "min d_obs (m)"):
-        table.add_column(column, justify="left" if column == "configuration" else "right", no_wrap=True)
-    for row in summary.closed_loop.itertuples(index=False):
-        table.add_row(row.configuration, str(row.collisions),
-                      f"{row.collision_rate:.0%} [{row.collision_low:.0%}, {row.collision_high:.0%}]",
-                      f"{row.docked_rate:.0%}", "-" if np.isnan(row.mean_time_to_dock) else f"{row.mean_time_to_dock:.0f}",
-                      f"{row.least_d_obs:.2f}")
-    Console().print(table)
-    typer.echo(f"tables written to {summary.paths[0].parent}")
-
-
-@app.command()
-def report(context: typer.Context) -> None:
-    """Write DATA_DIR/report/index.html and report.md from the stage outputs (nothing is refitted)."""
-    from dockxai.report.build import build_report
-
-    page, markdown = build_report(settings(context).data_dir)
-    typer.echo(f"report written to {page} and {markdown}")
+    config = fit_lmt.Config(max_leaves=max_leaves, min_samples_leaf=min_samples_leaf, n_thresholds=n_thresholds,
+                            max_bins=max_bins, max_depth=max_depth, ridge=ridge, seed=options.seed)
+    show(fit_lmt.run(config, options.data, quiet=options.quiet).output())
 
 
 @app.command("fit-ort")
 def fit_ort_command(
     context: typer.Context,
-    action: str = typer.Option("f3", help="Action to imitate: f1 f2 f3 a1 a2, or all."),
-    max_depth: int = typer.Option(10, help="Fit one tree for every depth 1..max-depth (at most 20)."),
-    lambdas: str = typer.Option("1e-5,1e-4,5e-3,1e-3", help="Lasso weights tried at every depth (comma list)."),
-    restarts: int = typer.Option(4, help="Local-search restarts per fit."),
-    jobs: int = typer.Option(-1, help="Fits run in parallel over this many processes; -1: all cores."),
+    action: str = option(fit_ort.Config, "action"),
+    max_depth: int = option(fit_ort.Config, "max_depth"),
+    lambdas: str = option(fit_ort.Config, "lambdas", default=number_list(fit_ort.Config.lambdas)),
+    restarts: int = option(fit_ort.Config, "restarts"),
+    jobs: int = option(fit_ort.Config, "jobs"),
 ) -> None:
     """Optimal regression trees per depth; writes DATA_DIR/models/ort/ACTION/depth_D.json and metrics/ort_ACTION.parquet."""
-    from rich.console import Console
-    from rich.table import Table
-
-    from dockxai.trees.ort_stage import LAMBDAS_EXAMPLE, fit_ort
-    from dockxai.trees.stages import parse_lambdas
-
     options = settings(context)
-    logs = fit_ort(options.data_dir, action=action, max_depth=max_depth, lambdas=parse_lambdas(lambdas, LAMBDAS_EXAMPLE),
-                   restarts=restarts, jobs=jobs, seed=options.seed, quiet=options.quiet)
-    for name, log in logs.items():
-        table = Table(title=f"ORT {name}: best tree per depth (by validation R^2)")
-        for column in ("depth", "lambda", "cp", "leaves", "validation R^2", "test MAE", "test MSE", "test R^2", "fit s"):
-            table.add_column(column, justify="right")
-        for row in log[log["chosen"]].itertuples(index=False):
-            table.add_row(str(row.depth), f"{row.regression_lambda:g}", f"{row.cp:.3g}", str(row.n_leaves),
-                          f"{row.validation_r2:.4f}", f"{row.test_mae:.4f}", f"{row.test_mse:.4f}",
-                          f"{row.test_r2:.4f}", f"{log.loc[log['depth'] == row.depth, 'fit_seconds'].sum():.1f}")
-        Console().print(table)
+    config = fit_ort.Config(action=action, max_depth=max_depth, restarts=restarts, jobs=jobs, seed=options.seed,
+                            lambdas=parse_numbers("lambdas", lambdas, number_list(fit_ort.Config.lambdas)))
+    show(fit_ort.run(config, options.data, quiet=options.quiet).output())
 
 
 @app.command("fit-nnrt")
 def fit_nnrt_command(
     context: typer.Context,
-    action: str = typer.Option("f3", help="Action to imitate: f1 f2 f3 a1 a2, or all."),
-    max_depth: int = typer.Option(4, help="Fit one tree for every depth 1..max-depth (at most 8: cost grows as 4^depth)."),
-    lambdas: str = typer.Option("1e-6,1e-4,1e-3", help="Ridge weights tried at every depth (comma list)."),
-    inits: int = typer.Option(50, help="Random restarts per fit (thesis Table 3.5: 50)."),
-    routing_steps: int = typer.Option(200, help="Soft-routing annealing steps per restart; 0 for hard routing only."),
-    max_epochs: int = typer.Option(100, help="Most full-batch epochs after the annealing (early stopping on validation)."),
+    action: str = option(fit_nnrt.Config, "action"),
+    max_depth: int = option(fit_nnrt.Config, "max_depth"),
+    lambdas: str = option(fit_nnrt.Config, "lambdas", default=number_list(fit_nnrt.Config.lambdas)),
+    inits: int = option(fit_nnrt.Config, "inits"),
+    routing_steps: int = option(fit_nnrt.Config, "routing_steps"),
+    max_epochs: int = option(fit_nnrt.Config, "max_epochs"),
 ) -> None:
     """Near-optimal nonlinear regression trees per depth; writes DATA_DIR/models/nnrt/ACTION/depth_D.json,
     metrics/nnrt_ACTION.parquet and the loss curves metrics/nnrt_ACTION_loss.parquet."""
-    from rich.console import Console
-    from rich.table import Table
-
-    from dockxai.trees.nnrt_stage import LAMBDAS_EXAMPLE, fit_nnrt
-    from dockxai.trees.stages import parse_lambdas
-
     options = settings(context)
-    tables = fit_nnrt(options.data_dir, action=action, max_depth=max_depth, lambdas=parse_lambdas(lambdas, LAMBDAS_EXAMPLE),
-                      n_inits=inits, routing_steps=routing_steps, max_epochs=max_epochs, seed=options.seed,
-                      quiet=options.quiet)
-    for name, metrics in tables.items():
-        table = Table(title=f"NNRT {name}: best tree per depth (by validation R^2)")
-        for column in ("depth", "lambda", "epochs", "validation R^2", "test MAE", "test MSE", "test R^2", "fit s"):
-            table.add_column(column, justify="right")
-        for row in metrics[metrics["chosen"]].itertuples(index=False):
-            table.add_row(str(row.depth), f"{row.regression_lambda:g}", str(row.epochs), f"{row.validation_r2:.4f}",
-                          f"{row.test_mae:.4f}", f"{row.test_mse:.4f}", f"{row.test_r2:.4f}",
-                          f"{metrics.loc[metrics['depth'] == row.depth, 'fit_seconds'].sum():.1f}")
-        Console().print(table)
+    config = fit_nnrt.Config(action=action, max_depth=max_depth, inits=inits, routing_steps=routing_steps,
+                             max_epochs=max_epochs, seed=options.seed,
+                             lambdas=parse_numbers("lambdas", lambdas, number_list(fit_nnrt.Config.lambdas)))
+    show(fit_nnrt.run(config, options.data, quiet=options.quiet).output())
+
+
+@app.command("evaluate")
+def evaluate_command(
+    context: typer.Context,
+    episodes: int = option(evaluate.Config, "episodes"),
+    seconds: int = option(evaluate.Config, "seconds"),
+    phase: str = option(evaluate.Config, "phase"),
+    only: str = option(evaluate.Config, "only", default=""),
+    agent: Path = option(evaluate.Config, "agent"),
+) -> None:
+    """Judge every fitted model offline (test split) and in closed loop; trace the Table 4.1 scenario."""
+    options = settings(context)
+    config = evaluate.Config(episodes=episodes, seconds=seconds, phase=phase.upper(), only=parse_names(only),
+                             seed=options.seed, agent=agent)
+    show(evaluate.run(config, options.data, quiet=options.quiet).output())
+
+
+@app.command("report")
+def report_command(context: typer.Context) -> None:
+    """Write DATA_DIR/report/index.html and report.md from the stage outputs (nothing is refitted)."""
+    options = settings(context)
+    show(report.run(report.Config(), options.data, quiet=options.quiet).output())
 
 
 def main(argv: list[str] | None = None) -> None:

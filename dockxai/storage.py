@@ -106,7 +106,8 @@ def read_provenance(path: str | os.PathLike) -> dict[str, Any]:
     except FileNotFoundError:
         raise DockxaiError(f"{path}: file not found") from None
     except (pa.ArrowInvalid, OSError) as error:
-        raise DockxaiError(f"{path}: not a readable Parquet file ({error}); delete it and rerun the stage that makes it") from None
+        raise DockxaiError(f"{path}: not a readable Parquet file ({error}); "
+                           "delete it and rerun the stage that makes it") from None
     if PROVENANCE_KEY not in metadata:
         raise DockxaiError(f"{path}: no dockxai provenance; it was not written by dockxai")
     return json.loads(metadata[PROVENANCE_KEY])
@@ -138,15 +139,9 @@ def read_table(
         if column not in frame.columns:
             raise DockxaiError(f"{path}: missing column '{column}'; rerun `{made_by}`")
         dtype = frame[column].dtype
-        if kind == "str" and (pd.api.types.is_string_dtype(dtype) or dtype == object):
+        if kind == "str" and (pd.api.types.is_string_dtype(dtype) or dtype.kind == "O"):
             continue
         if dtype.kind not in _KINDS[kind]:
             raise DockxaiError(f"{path}: column '{column}' is {dtype}, expected {kind}; rerun `{made_by}`")
     return frame
 
-
-def write_json(document: Mapping[str, Any], path: str | os.PathLike) -> Path:
-    """Write a JSON document atomically (sorted keys, 1-space indent)."""
-    with atomic_path(path) as temporary:
-        temporary.write_text(json.dumps(document, indent=1, sort_keys=True, default=_json_default) + "\n")
-    return Path(path)

@@ -25,7 +25,8 @@ def _option_row(parameter) -> str:
 
 def _section(title: str, command, usage: str) -> list[str]:
     lines = [f"## {title}", "", (command.help or "").strip(), "", f"```\n{usage}\n```", ""]
-    options = [p for p in command.params if p.param_type_name == "option" and p.name not in ("help",)]
+    options = [p for p in command.params
+               if p.param_type_name == "option" and p.name != "help" and not getattr(p, "hidden", False)]
     if options:
         lines += ["| option | default | meaning |", "|---|---|---|", *(_option_row(p) for p in options), ""]
     return lines

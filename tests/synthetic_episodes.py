@@ -8,8 +8,8 @@ import numpy as np
 import pandas as pd
 
 from dockxai import ACTION_COLUMNS, POSE_COLUMNS, STATE_COLUMNS
-from dockxai.dataset import episodes_path
-from dockxai.storage import provenance, write_table
+from dockxai.layout import TABLES, DataDir
+from dockxai.storage import provenance
 
 
 def episodes_table(seed=0, rows_per_episode=150, splits=("train",) * 6 + ("validation", "test")):
@@ -27,10 +27,11 @@ def episodes_table(seed=0, rows_per_episode=150, splits=("train",) * 6 + ("valid
         frame.insert(1, "t", np.arange(rows_per_episode, dtype=np.int64))
         frame.insert(2, "split", split)
         frame["collided"] = False
+        frame["docked"] = False
         frames.append(frame)
-    return pd.concat(frames, ignore_index=True)
+    return pd.concat(frames, ignore_index=True)[list(TABLES["episodes"].schema)]
 
 
 def write_episodes(data_dir: Path, frame: pd.DataFrame) -> Path:
     """Write `frame` as the data directory's episodes table."""
-    return write_table(frame, episodes_path(data_dir), provenance("collect", seed=0))
+    return DataDir(data_dir).episodes.write(frame, provenance("collect", seed=0))

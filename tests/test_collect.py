@@ -11,10 +11,12 @@ import torch
 
 from dockxai import ACTION_COLUMNS, STATE_COLUMNS
 from dockxai.agent.policy import DockingPolicy, PolicyArchitecture, load_policy, save_policy
-from dockxai.dataset import EPISODES_SCHEMA, load_episodes
-from dockxai.dataset.collect import CollectConfig, assign_splits, collect, parse_split
+from dockxai.dataset import assign_splits
 from dockxai.errors import DockxaiError
+from dockxai.layout import TABLES, DataDir
 from dockxai.simulation.core import DockingCore
+from dockxai.stages import collect
+from dockxai.stages.collect import parse_split
 from dockxai.storage import read_provenance
 
 
@@ -26,16 +28,21 @@ def agent_path(tmp_path_factory):
     return save_policy(policy, tmp_path_factory.mktemp("agent") / "agent.pt", {"note": "random test policy"})
 
 
-def run(agent_path, data_dir, **options):
-    config = CollectConfig(**{"episodes": 20, "seconds": 60, **options})
-    return collect(load_policy(agent_path), config, data_dir, quiet=True)
+def run(agent_path, data_dir, *, force=False, **options):
+    config = collect.Config(**{"episodes": 20, "seconds": 60, **options}, agent=agent_path)
+    return collect.run(config, DataDir(data_dir), force=force, quiet=True)
+
+
+def load_episodes(data_dir):
+    return DataDir(data_dir).episodes.read()
 
 
 def test_schema_splits_and_ranges(agent_path, tmp_path):
-    path, summary, reused = run(agent_path, tmp_path)
-    assert not reused
+    result = run(agent_path, tmp_path)
+    path, summary = result.path, result.table
+    assert not result.reused
     frame = load_episodes(tmp_path)  # checks every column and kind
-    assert set(EPISODES_SCHEMA) <= set(frame.columns)
+    assert list(frame.columns) == list(TABLES["episodes"].schema)
     assert frame["episode"].dtype == np.int64 and frame["t"].dtype == np.int64
     assert all(frame[c].dtype == np.float64 for c in STATE_COLUMNS + ACTION_COLUMNS)
     assert frame.groupby("episode")["split"].nunique().max() == 1  # no episode in two splits
@@ -83,11 +90,10 @@ def test_states_equal_a_replay_of_the_recorded_actions(agent_path, tmp_path):
 
 def test_existing_dataset_is_reused_or_refused(agent_path, tmp_path):
     run(agent_path, tmp_path)
-    assert run(agent_path, tmp_path)[2] is True
+    assert run(agent_path, tmp_path).reused is True
     with pytest.raises(DockxaiError, match="episodes=20 .*--force"):
         run(agent_path, tmp_path, episodes=10)
-    path, _, reused = collect(load_policy(agent_path), CollectConfig(episodes=10, seconds=60), tmp_path, force=True, quiet=True)
-    assert not reused and load_episodes(tmp_path)["episode"].nunique() == 10
+    assert not run(agent_path, tmp_path, episodes=10, force=True).reused and load_episodes(tmp_path)["episode"].nunique() == 10
 
 
 def test_split_parsing_and_assignment():
@@ -119,7 +125,7 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, run_cli, arguments, 
 
 
 def test_an_interrupted_collect_leaves_no_file_and_says_so(agent_path, tmp_path, run_cli, monkeypatch):
-    import dockxai.dataset.collect as stage
+    import dockxai.simulation.rollout as stage
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt

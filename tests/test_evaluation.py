@@ -10,13 +10,15 @@ from scipy.stats import binomtest
 
 from dockxai import ACTION_COLUMNS, STATE_COLUMNS
 from dockxai.agent.policy import DockingPolicy, PolicyArchitecture, load_policy, save_policy
-from dockxai.dataset.collect import CollectConfig, collect
 from dockxai.errors import DockxaiError
-from dockxai.evaluation.evaluate import EvaluateConfig, closed_loop, evaluate
+from dockxai.evaluation.closed_loop import closed_loop
 from dockxai.evaluation.metrics import wilson_interval
-from dockxai.evaluation.models import ActionModel, Configuration, GroupedController, ModelLibrary, ModelRef, parse_replacement
+from dockxai.evaluation.models import ActionModel, Configuration, GroupedController, ModelLibrary
+from dockxai.layout import DataDir, ModelRef
 from dockxai.simulation.phases import start_region
 from dockxai.simulation.rollout import rollout
+from dockxai.stages import collect, evaluate
+from dockxai.stages.simulate import parse_replacement
 from dockxai.trees.export import save_model
 from dockxai.trees.lmt import LinearModelTreeRegressor
 from dockxai.trees.structure import LEAF, TreeArrays
@@ -34,7 +36,7 @@ def agent(tmp_path_factory):
 def data_dir(agent, tmp_path_factory):
     """A tiny study: a dataset from the test agent and an LMT fitted on it."""
     directory = tmp_path_factory.mktemp("data")
-    collect(agent, CollectConfig(episodes=12, seconds=80), directory, quiet=True)
+    collect.run(collect.Config(episodes=12, seconds=80, agent=agent.path), DataDir(directory), quiet=True)
     episodes = pd.read_parquet(directory / "episodes.parquet")
     train = episodes[episodes["split"] == "train"]
     model = LinearModelTreeRegressor(max_leaves=8, min_samples_leaf=20, random_state=0)
@@ -114,7 +116,7 @@ def test_importance_of_a_hand_made_leaf_is_equation_2_29():
 
 
 def test_replacement_errors_list_what_exists(data_dir):
-    library = ModelLibrary(data_dir)
+    library = ModelLibrary(DataDir(data_dir))
     with pytest.raises(DockxaiError, match=r"no ORT of depth 99 for f3 \(fitted depths: none\)"):
         parse_replacement("f3=ort:99", library, lambda kind, action: 1)
     with pytest.raises(DockxaiError, match="unknown model kind 'cart'.*lmt, ort, nnrt"):
@@ -131,11 +133,14 @@ def test_models_of_other_columns_are_refused(data_dir, tmp_path):
     model = LinearModelTreeRegressor(max_leaves=2, min_samples_leaf=20).fit(renamed, episodes[list(ACTION_COLUMNS)])
     save_model(model, tmp_path / "models" / "lmt.json", provenance={})
     with pytest.raises(DockxaiError, match="trained on columns .*distance.*refit"):
-        ModelLibrary(tmp_path).get("lmt", "f1")
+        ModelLibrary(DataDir(tmp_path)).get("lmt", "f1")
 
 
 def test_evaluate_writes_every_table(agent, data_dir):
-    summary = evaluate(agent, data_dir, EvaluateConfig(episodes=6, seconds=60), quiet=True)
+    def run(**options):
+        return evaluate.run(evaluate.Config(**options, agent=agent.path), DataDir(data_dir), quiet=True)
+
+    summary = run(episodes=6, seconds=60)
     names = list(summary.closed_loop["configuration"])
     assert names == ["agent", "lmt:f1", "lmt:f2", "lmt:f3", "lmt:a1", "lmt:a2", "lmt:all"]
     offline = summary.offline
@@ -146,7 +151,7 @@ def test_evaluate_writes_every_table(agent, data_dir):
     importance = lmt_trace[[f"importance_f1_{s}" for s in STATE_COLUMNS]].to_numpy()[:-1]
     defined = ~np.isnan(importance).all(axis=1)
     np.testing.assert_allclose(np.abs(importance[defined]).sum(axis=1), 1.0)
-    only = evaluate(agent, data_dir, EvaluateConfig(episodes=4, seconds=30, only=("lmt:f*",)), quiet=True)
+    only = run(episodes=4, seconds=30, only=("lmt:f*",))
     assert list(only.closed_loop["configuration"]) == ["lmt:f1", "lmt:f2", "lmt:f3"]
     with pytest.raises(DockxaiError, match="matches no configuration"):
-        evaluate(agent, data_dir, EvaluateConfig(episodes=4, seconds=30, only=("ort:a9:*",)), quiet=True)
+        run(episodes=4, seconds=30, only=("ort:a9:*",))

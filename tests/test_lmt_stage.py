@@ -1,4 +1,4 @@
-"""`fit_lmt` and `dockxai fit-lmt` on a tiny synthetic episodes table."""
+"""`dockxai.stages.fit_lmt` and `dockxai fit-lmt` on a tiny synthetic episodes table."""
 
 import json
 
@@ -8,12 +8,16 @@ from sklearn.metrics import mean_absolute_error, mean_squared_error, r2_score
 
 from dockxai import ACTION_COLUMNS, STATE_COLUMNS
 from dockxai.cli import main
-from dockxai.dataset import episodes_path
 from dockxai.errors import DockxaiError
+from dockxai.layout import TABLES, DataDir
+from dockxai.stages import fit_lmt
 from dockxai.storage import file_hash, read_provenance, read_table
 from dockxai.trees import LinearModelTreeRegressor, load_model
-from dockxai.trees.lmt_stage import fit_lmt
 from tests.synthetic_episodes import episodes_table, write_episodes
+
+
+def fit(data_dir, **options):
+    return fit_lmt.run(fit_lmt.Config(**options), DataDir(data_dir), quiet=True)
 
 
 @pytest.fixture()
@@ -23,16 +27,17 @@ def data_dir(tmp_path):
 
 
 def test_fit_lmt_writes_model_and_metrics_that_match_sklearn(data_dir):
-    summary = fit_lmt(data_dir, seed=3, quiet=True, max_leaves=6, min_samples_leaf=30)
+    summary = fit(data_dir, seed=3, max_leaves=6, min_samples_leaf=30)
     model = load_model(data_dir / "models" / "lmt.json")
     assert isinstance(model, LinearModelTreeRegressor) and model.tree_.n_leaves == summary.n_leaves == 6
     assert list(model.feature_names_in_) == list(STATE_COLUMNS) and model.output_names_ == list(ACTION_COLUMNS)
     document = json.loads((data_dir / "models" / "lmt.json").read_text())
-    assert document["provenance"]["inputs"] == {"episodes.parquet": file_hash(episodes_path(data_dir))}
+    assert document["provenance"]["inputs"] == {"episodes.parquet": file_hash(DataDir(data_dir).episodes.path)}
     assert document["provenance"]["seed"] == 3 and document["payload"]["params"]["random_state"] == 3
 
     metrics = read_table(data_dir / "metrics" / "lmt.parquet")
     assert read_provenance(data_dir / "metrics" / "lmt.parquet")["stage"] == "fit-lmt"
+    assert list(metrics.columns) == list(TABLES["lmt_metrics"].schema)
     assert list(metrics.columns) == ["model", "action", "split", "mae", "mse", "r2", "n_leaves", "max_depth", "fit_seconds"]
     assert len(metrics) == 2 * (len(ACTION_COLUMNS) + 1)
     episodes = episodes_table()
@@ -60,9 +65,20 @@ def test_cli_prints_the_metrics_table(data_dir, capsys):
     assert load_model(data_dir / "models" / "lmt.json").get_params()["n_thresholds"] is None
 
 
+def test_unset_options_keep_the_estimators_defaults(data_dir):
+    fit(data_dir, max_leaves=3)
+    model = load_model(data_dir / "models" / "lmt.json")
+    defaults = LinearModelTreeRegressor().get_params()
+    assert model.ridge == defaults["ridge"] and model.n_thresholds == defaults["n_thresholds"]
+    parameters = read_provenance(data_dir / "metrics" / "lmt.parquet")["parameters"]
+    assert parameters["ridge"] == defaults["ridge"] and parameters["n_thresholds"] == defaults["n_thresholds"]
+    fit(data_dir, max_leaves=3, ridge=0.5, n_thresholds=4)
+    assert load_model(data_dir / "models" / "lmt.json").get_params()["ridge"] == 0.5
+
+
 def test_missing_dataset_names_the_command_to_run(tmp_path):
     with pytest.raises(DockxaiError, match="run `dockxai collect` first"):
-        fit_lmt(tmp_path, quiet=True)
+        fit(tmp_path)
 
 
 def test_bad_option_is_a_one_line_error(data_dir, capsys):
@@ -70,7 +86,7 @@ def test_bad_option_is_a_one_line_error(data_dir, capsys):
         main(["--data-dir", str(data_dir), "--quiet", "fit-lmt", "--max-leaves", "0"])
     assert exit_status.value.code == 1
     error = capsys.readouterr().err
-    assert error.count("\n") == 1 and "max_leaves must be an integer >= 1" in error
+    assert error.count("\n") == 1 and "--max-leaves must be at least 1, got 0" in error
     assert not (data_dir / "models" / "lmt.json").exists()
 
 
@@ -79,10 +95,10 @@ def test_non_finite_states_are_rejected(tmp_path):
     frame.loc[3, "u"] = np.nan
     write_episodes(tmp_path, frame)
     with pytest.raises(DockxaiError, match="NaN or inf"):
-        fit_lmt(tmp_path, quiet=True, max_leaves=3)
+        fit(tmp_path, max_leaves=3)
 
 
 def test_missing_split_is_rejected(tmp_path):
     write_episodes(tmp_path, episodes_table(splits=("train", "train", "test")))
     with pytest.raises(DockxaiError, match="no 'validation' rows"):
-        fit_lmt(tmp_path, quiet=True, max_leaves=3)
+        fit(tmp_path, max_leaves=3)

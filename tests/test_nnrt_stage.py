@@ -1,4 +1,4 @@
-"""`fit_nnrt` and `dockxai fit-nnrt` on a tiny synthetic episodes table."""
+"""`dockxai.stages.fit_nnrt` and `dockxai fit-nnrt` on a tiny synthetic episodes table."""
 
 import json
 
@@ -9,21 +9,28 @@ from sklearn.metrics import mean_absolute_error, mean_squared_error, r2_score
 
 from dockxai import ACTION_COLUMNS, STATE_COLUMNS
 from dockxai.cli import main
-from dockxai.dataset import episodes_path
 from dockxai.errors import DockxaiError
-from dockxai.storage import file_hash, provenance, read_provenance, read_table, write_table
+from dockxai.layout import TABLES, DataDir
+from dockxai.stages import fit_nnrt
+from dockxai.storage import file_hash, read_provenance, read_table
 from dockxai.trees import NNRTRegressor, load_model
-from dockxai.trees.nnrt_stage import LOSS_COLUMNS, METRIC_COLUMNS, fit_nnrt
 from tests.synthetic_episodes import episodes_table as synthetic_table
 from tests.synthetic_episodes import write_episodes
 
-TINY = dict(n_inits=2, routing_steps=30, max_epochs=5)
+METRIC_COLUMNS = list(TABLES["nnrt_metrics"].schema)
+LOSS_COLUMNS = list(TABLES["nnrt_loss"].schema)
+TINY = dict(inits=2, routing_steps=30, max_epochs=5)
 """Just enough training to exercise the stage in seconds."""
 
 
 def episodes_table(seed=0, splits=("train",) * 5 + ("validation", "test")):
     """The shared synthetic table, a little smaller: the NNRT stage fits many restarts."""
     return synthetic_table(seed, rows_per_episode=120, splits=splits)
+
+
+def fit(data_dir, **options):
+    """The metrics table of each action."""
+    return fit_nnrt.run(fit_nnrt.Config(**options), DataDir(data_dir), quiet=True).tables
 
 
 @pytest.fixture()
@@ -33,10 +40,10 @@ def data_dir(tmp_path):
 
 
 def test_fit_nnrt_writes_the_best_tree_per_depth_metrics_and_loss_curves(data_dir):
-    tables = fit_nnrt(data_dir, action="f3", max_depth=2, lambdas=(1e-6, 1e-3), seed=4, quiet=True, **TINY)
+    tables = fit(data_dir, action="f3", max_depth=2, lambdas=(1e-6, 1e-3), seed=4, **TINY)
     metrics = read_table(data_dir / "metrics" / "nnrt_f3.parquet")
     pd.testing.assert_frame_equal(metrics, tables["f3"])
-    assert list(metrics.columns) == list(METRIC_COLUMNS) and len(metrics) == 4
+    assert list(metrics.columns) == METRIC_COLUMNS and len(metrics) == 4
     assert read_provenance(data_dir / "metrics" / "nnrt_f3.parquet")["stage"] == "fit-nnrt"
 
     episodes = episodes_table()
@@ -51,7 +58,7 @@ def test_fit_nnrt_writes_the_best_tree_per_depth_metrics_and_loss_curves(data_di
         assert model.regression_lambda == chosen["regression_lambda"].item()
         assert list(model.feature_names_in_) == list(STATE_COLUMNS) and model.output_names_ == ["f3"]
         document = json.loads(path.read_text())
-        assert document["provenance"]["inputs"] == {"episodes.parquet": file_hash(episodes_path(data_dir))}
+        assert document["provenance"]["inputs"] == {"episodes.parquet": file_hash(DataDir(data_dir).episodes.path)}
         prediction = model.predict(test[list(STATE_COLUMNS)])
         np.testing.assert_allclose(chosen["test_mae"].item(), mean_absolute_error(test["f3"], prediction))
         np.testing.assert_allclose(chosen["test_mse"].item(), mean_squared_error(test["f3"], prediction))
@@ -59,7 +66,7 @@ def test_fit_nnrt_writes_the_best_tree_per_depth_metrics_and_loss_curves(data_di
     assert not (data_dir / "models" / "nnrt" / "f3" / "depth_3.json").exists()
 
     curves = read_table(data_dir / "metrics" / "nnrt_f3_loss.parquet")
-    assert list(curves.columns) == list(LOSS_COLUMNS)
+    assert list(curves.columns) == LOSS_COLUMNS
     assert len(curves) == int((metrics["epochs"] + 1).sum())
     for row in metrics.itertuples(index=False):
         curve = curves[(curves["depth"] == row.depth) & (curves["regression_lambda"] == row.regression_lambda)]
@@ -68,7 +75,7 @@ def test_fit_nnrt_writes_the_best_tree_per_depth_metrics_and_loss_curves(data_di
 
 
 def test_action_all_fits_every_action(data_dir):
-    tables = fit_nnrt(data_dir, action="all", max_depth=1, lambdas=(1e-6,), quiet=True, **TINY)
+    tables = fit(data_dir, action="all", max_depth=1, lambdas=(1e-6,), **TINY)
     assert list(tables) == list(ACTION_COLUMNS)
     for action in ACTION_COLUMNS:
         assert (data_dir / "models" / "nnrt" / action / "depth_1.json").exists()
@@ -107,13 +114,13 @@ def test_bad_options_fail_with_one_line_and_write_nothing(data_dir, capsys, argu
 
 
 def test_dataset_without_validation_split_is_refused_before_anything_is_written(tmp_path):
-    write_table(episodes_table(splits=("train",) * 4 + ("test",)), episodes_path(tmp_path), provenance("collect"))
+    write_episodes(tmp_path, episodes_table(splits=("train",) * 4 + ("test",)))
     with pytest.raises(DockxaiError, match="no 'validation' rows"):
-        fit_nnrt(tmp_path, action="f3", max_depth=1, quiet=True, **TINY)
+        fit(tmp_path, action="f3", max_depth=1, **TINY)
     assert not (tmp_path / "models").exists() and not (tmp_path / "metrics").exists()
 
 
 def test_missing_dataset_names_the_command_that_makes_it(tmp_path):
     with pytest.raises(DockxaiError, match="dockxai collect"):
-        fit_nnrt(tmp_path, action="f3", max_depth=1, quiet=True, **TINY)
+        fit(tmp_path, action="f3", max_depth=1, **TINY)
 

@@ -1,4 +1,4 @@
-"""`fit_ort` and `dockxai fit-ort` on a tiny synthetic episodes table."""
+"""`dockxai.stages.fit_ort` and `dockxai fit-ort` on a tiny synthetic episodes table."""
 
 import json
 
@@ -7,13 +7,20 @@ from sklearn.metrics import mean_absolute_error, mean_squared_error, r2_score
 
 from dockxai import ACTION_COLUMNS, STATE_COLUMNS
 from dockxai.cli import main
-from dockxai.dataset import episodes_path
 from dockxai.errors import DockxaiError
+from dockxai.layout import TABLES, DataDir
+from dockxai.stages import fit_ort
+from dockxai.stages._config import parse_numbers
 from dockxai.storage import file_hash, read_provenance, read_table
 from dockxai.trees import OptimalTreeRegressor, load_model
-from dockxai.trees.ort_stage import LOG_COLUMNS, fit_ort
-from dockxai.trees.stages import parse_lambdas
 from tests.synthetic_episodes import episodes_table, write_episodes
+
+LOG_COLUMNS = list(TABLES["ort_log"].schema)
+
+
+def fit(data_dir, **options):
+    """The search log of each action."""
+    return fit_ort.run(fit_ort.Config(**options), DataDir(data_dir), quiet=True).logs
 
 
 @pytest.fixture()
@@ -23,9 +30,9 @@ def data_dir(tmp_path):
 
 
 def test_fit_ort_writes_the_best_tree_per_depth_and_a_log_that_matches_sklearn(data_dir):
-    logs = fit_ort(data_dir, action="f3", max_depth=2, lambdas=(1e-4, 1e-3), restarts=2, jobs=1, seed=4, quiet=True)
+    logs = fit(data_dir, action="f3", max_depth=2, lambdas=(1e-4, 1e-3), restarts=2, jobs=1, seed=4)
     log = read_table(data_dir / "metrics" / "ort_f3.parquet")
-    assert list(log.columns) == list(LOG_COLUMNS) and len(log) == 4
+    assert list(log.columns) == LOG_COLUMNS and len(log) == 4
     assert log.equals(logs["f3"])
     assert read_provenance(data_dir / "metrics" / "ort_f3.parquet")["stage"] == "fit-ort"
     episodes = episodes_table()
@@ -39,7 +46,7 @@ def test_fit_ort_writes_the_best_tree_per_depth_and_a_log_that_matches_sklearn(d
         assert model.regression_lambda == chosen["regression_lambda"] and model.cp_ == chosen["cp"]
         assert list(model.feature_names_in_) == list(STATE_COLUMNS) and model.output_names_ == ["f3"]
         provenance = json.loads(path.read_text())["provenance"]
-        assert provenance["inputs"] == {"episodes.parquet": file_hash(episodes_path(data_dir))}
+        assert provenance["inputs"] == {"episodes.parquet": file_hash(DataDir(data_dir).episodes.path)}
         assert provenance["seed"] == 4
         assert model.tree_.n_leaves == chosen["n_leaves"] and model.objective_ == chosen["training_objective"]
         for split in ("validation", "test"):
@@ -56,7 +63,7 @@ def test_same_seed_same_files_whatever_the_number_of_jobs(tmp_path):
     for jobs in (1, 2):
         data_dir = tmp_path / str(jobs)
         write_episodes(data_dir, episodes_table())
-        log = fit_ort(data_dir, action="a1", max_depth=2, lambdas=(1e-4, 1e-3), restarts=1, jobs=jobs, quiet=True)
+        log = fit(data_dir, action="a1", max_depth=2, lambdas=(1e-4, 1e-3), restarts=1, jobs=jobs)
         model_file = json.loads((data_dir / "models" / "ort" / "a1" / "depth_2.json").read_text())
         runs.append((log["a1"].drop(columns="fit_seconds"), model_file))
     assert runs[0][0].equals(runs[1][0])
@@ -64,7 +71,7 @@ def test_same_seed_same_files_whatever_the_number_of_jobs(tmp_path):
 
 
 def test_all_actions(data_dir):
-    logs = fit_ort(data_dir, action="all", max_depth=1, lambdas=(1e-4,), restarts=1, jobs=1, quiet=True)
+    logs = fit(data_dir, action="all", max_depth=1, lambdas=(1e-4,), restarts=1, jobs=1)
     assert list(logs) == list(ACTION_COLUMNS)
     for action in ACTION_COLUMNS:
         assert load_model(data_dir / "models" / "ort" / action / "depth_1.json").output_names_ == [action]
@@ -106,18 +113,18 @@ def test_dataset_without_validation_split_fails_and_writes_nothing(tmp_path):
     write_episodes(tmp_path, episodes_table(splits=("train",) * 6 + ("test",)))
     before = sorted(tmp_path.rglob("*"))
     with pytest.raises(DockxaiError, match="validation"):
-        fit_ort(tmp_path, action="f3", max_depth=1, jobs=1, quiet=True)
+        fit(tmp_path, action="f3", max_depth=1, jobs=1)
     assert sorted(tmp_path.rglob("*")) == before
 
 
 def test_missing_dataset_names_the_command_that_makes_it(tmp_path):
     with pytest.raises(DockxaiError, match="dockxai collect"):
-        fit_ort(tmp_path, action="f3", max_depth=1, jobs=1, quiet=True)
+        fit(tmp_path, action="f3", max_depth=1, jobs=1)
 
 
-def test_parse_lambdas_reads_a_comma_list():
-    assert parse_lambdas("1e-5, 1e-4,5e-3,", "1e-5,1e-4") == (1e-5, 1e-4, 5e-3)
-    with pytest.raises(DockxaiError, match="is empty"):
-        parse_lambdas(" , ", "1e-5,1e-4")
-    with pytest.raises(DockxaiError, match="not a comma list"):
-        parse_lambdas("1e-5,big", "1e-5,1e-4")
+def test_lambdas_are_read_from_a_comma_list_and_checked():
+    assert parse_numbers("lambdas", "1e-5, 1e-4,5e-3,", "1e-5,1e-4") == (1e-5, 1e-4, 5e-3)
+    with pytest.raises(DockxaiError, match="--lambdas is empty"):
+        fit_ort.Config(lambdas=parse_numbers("lambdas", " , ", "1e-5,1e-4"))
+    with pytest.raises(DockxaiError, match="--lambdas '1e-5,big' is not a comma list"):
+        parse_numbers("lambdas", "1e-5,big", "1e-5,1e-4")

@@ -47,7 +47,8 @@ def tiny_study(tmp_path_factory):
     run("collect", "--episodes", "16", "--seconds", "150")
     run("fit-lmt", "--max-leaves", "12")
     run("fit-ort", "--action", "all", "--max-depth", "2", "--lambdas", "1e-4", "--restarts", "1")
-    run("fit-nnrt", "--action", "f3", "--max-depth", "1", "--lambdas", "1e-6", "--inits", "2", "--routing-steps", "20", "--max-epochs", "3")
+    run("fit-nnrt", "--action", "f3", "--max-depth", "1", "--lambdas", "1e-6", "--inits", "2", "--routing-steps", "20",
+        "--max-epochs", "3")
     run("evaluate", "--episodes", "4", "--seconds", "150")
     run("report")
     return data
@@ -78,10 +79,10 @@ def test_html_has_no_broken_image_links(tiny_study):
 
 
 def test_missing_inputs_are_named_with_their_command(tmp_path):
-    from dockxai.report.build import build_report
+    from dockxai.layout import DataDir
+    from dockxai.stages import report
 
-    _, markdown = build_report(tmp_path)
-    text = markdown.read_text()
+    text = report.run(report.Config(), DataDir(tmp_path)).markdown.read_text()
     assert "Run `dockxai collect --episodes 500` to make it" in text
     assert "Run `dockxai fit-ort --action f3 --max-depth 10` to make it" in text
     assert "Run `dockxai evaluate` to make it" in text

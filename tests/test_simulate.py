@@ -11,7 +11,7 @@ from dockxai.storage import read_provenance
 
 
 def test_shipped_agent_docks_from_the_table_4_1_pose(tmp_path, run_cli):
-    code, _, stderr = run_cli("--quiet", "--data-dir", str(tmp_path), "simulate", "--steps", "600")
+    code, _, stderr = run_cli("--quiet", "--data-dir", str(tmp_path), "simulate", "--seconds", "600")
     assert code == 0, stderr
     trace = pd.read_parquet(tmp_path / "simulate" / "trace.parquet")
     assert len(trace) == 601 and not trace["l"].any()
@@ -24,6 +24,7 @@ def test_shipped_agent_docks_from_the_table_4_1_pose(tmp_path, run_cli):
 
 
 def test_episodes_summary(tmp_path, run_cli):
+    # --steps is the hidden old name of --seconds
     code, stdout, stderr = run_cli("--quiet", "--data-dir", str(tmp_path), "simulate", "--episodes", "8", "--steps", "50")
     assert code == 0, stderr
     assert "Wilson" in stdout
@@ -48,7 +49,8 @@ def other_agents(tmp_path):
         (["--agent", "missing.pt"], "not found"),
         (["--agent", "corrupt.pt"], "not a readable dockxai agent file"),
         (["--agent", "mismatch.pt"], "do not fit the declared architecture"),
-        (["--steps", "0"], "--steps must be at least 1"),
+        (["--seconds", "0"], "--seconds must be at least 1"),
+        (["--steps", "0"], "--seconds must be at least 1"),
         (["--pose", "100,100,0,0,0,0"], "outside the water"),
         (["--pose", "700,525,-0.116,0,0,0"], "touches land"),
         (["--pose", "700,650,0"], "--pose needs 6 comma-separated numbers x,y,psi,u,v,r"),

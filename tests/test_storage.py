@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 
 from dockxai.errors import DockxaiError
-from dockxai.storage import atomic_path, file_hash, provenance, read_provenance, read_table, write_json, write_table
+from dockxai.storage import atomic_path, file_hash, provenance, read_provenance, read_table, write_table
 
 SCHEMA = {"episode": "int", "x": "float", "split": "str", "collided": "bool"}
 
@@ -51,7 +51,8 @@ def test_missing_column_wrong_kind_missing_and_corrupt_files_are_named(tmp_path)
 
 def test_a_failed_write_leaves_nothing_behind(tmp_path):
     target = tmp_path / "out.json"
-    write_json({"a": 1}, target)
+    with atomic_path(target) as temporary:
+        temporary.write_text('{"a": 1}\n')
     with pytest.raises(RuntimeError):
         with atomic_path(target) as temporary:
             temporary.write_text("half")
@@ -66,7 +67,7 @@ def test_written_files_get_the_usual_permissions(tmp_path):
 
     mask = os.umask(0o022)
     try:
-        path = write_json({"a": 1}, tmp_path / "m.json")
+        path = write_table(frame(), tmp_path / "m.parquet", {})
     finally:
         os.umask(mask)
     assert stat.S_IMODE(path.stat().st_mode) == 0o644

@@ -1,13 +1,13 @@
-"""Fitted tree models in a data directory, and controllers assembled from them and the agent.
+"""Fitted tree models of a data directory, and controllers assembled from them and the agent.
 
-Model files: `models/lmt.json` (one tree for all five actions), `models/ort/<action>/depth_<d>.json`
-and `models/nnrt/<action>/depth_<d>.json` (one tree per action and depth). A replacement such as
-`f3=ort:8` drives action f3 by the depth-8 ORT; `all=lmt` drives every action by the LMT.
+`ModelLibrary` loads the model files that `dockxai.layout.DataDir` finds (one tree for all five
+actions, such as the LMT, or one per action and depth, such as the ORTs); a `Configuration` says
+which model drives which action, and a `GroupedController` sails groups of vessels, each group
+under one configuration.
 """
 
 from __future__ import annotations
 
-import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -18,45 +18,7 @@ import pandas as pd
 
 from dockxai import ACTION_COLUMNS, STATE_COLUMNS
 from dockxai.errors import DockxaiError
-
-MODEL_KINDS = ("lmt", "ort", "nnrt")
-_DEPTH_FILE = re.compile(r"depth_(\d+)\.json$")
-
-
-@dataclass(frozen=True)
-class ModelRef:
-    """Where one fitted model lives: kind, the action it drives (None: LMT, all), depth."""
-
-    kind: str
-    action: str | None
-    depth: int | None
-    path: Path
-
-    @property
-    def label(self) -> str:
-        """Short name: `lmt`, `ort:f3:8`, `nnrt:a1:2`."""
-        return self.kind if self.action is None else f"{self.kind}:{self.action}:{self.depth}"
-
-
-def model_path(data_dir: Path, kind: str, action: str | None = None, depth: int | None = None) -> Path:
-    """The file of a model in a data directory."""
-    if kind == "lmt":
-        return Path(data_dir) / "models" / "lmt.json"
-    return Path(data_dir) / "models" / kind / str(action) / f"depth_{depth}.json"
-
-
-def find_models(data_dir: Path) -> list[ModelRef]:
-    """Every fitted model file of the data directory, LMT first, then ORT and NNRT by action, depth."""
-    data_dir = Path(data_dir)
-    found: list[ModelRef] = []
-    if model_path(data_dir, "lmt").exists():
-        found.append(ModelRef("lmt", None, None, model_path(data_dir, "lmt")))
-    for kind in ("ort", "nnrt"):
-        for action in ACTION_COLUMNS:
-            folder = data_dir / "models" / kind / action
-            depths = sorted(int(m.group(1)) for p in folder.glob("depth_*.json") if (m := _DEPTH_FILE.search(p.name)))
-            found += [ModelRef(kind, action, d, folder / f"depth_{d}.json") for d in depths]
-    return found
+from dockxai.layout import MODEL_KINDS, DataDir, ModelRef
 
 
 @dataclass
@@ -71,8 +33,7 @@ class ActionModel:
 
     @cached_property
     def _tree(self):
-        raw_tree = getattr(self.estimator, "raw_tree_", None)
-        return raw_tree() if callable(raw_tree) else None
+        return raw_tree(self.estimator)
 
     def predict(self, states: np.ndarray) -> np.ndarray:
         """Normalized action (N,), clipped to [-1, 1] as the simulator does."""
@@ -102,9 +63,9 @@ class ModelLibrary:
     """Loads each model file once, checks that it reads the simulator's nine states, and hands
     out one ActionModel per model and action (so the raw-unit tree is built once)."""
 
-    def __init__(self, data_dir: Path) -> None:
-        self.data_dir = Path(data_dir)
-        self.refs = find_models(self.data_dir)
+    def __init__(self, data: DataDir) -> None:
+        self.data = data
+        self.refs = data.find_models()
         self._loaded: dict[Path, object] = {}
         self._models: dict[tuple[Path, str], ActionModel] = {}
 
@@ -117,22 +78,26 @@ class ModelLibrary:
             raise DockxaiError(f"unknown model kind '{kind}'; valid kinds: {', '.join(MODEL_KINDS)}")
         if action not in ACTION_COLUMNS:
             raise DockxaiError(f"unknown action '{action}'; valid actions: {', '.join(ACTION_COLUMNS)}")
-        if kind == "lmt":
-            refs = [r for r in self.refs if r.kind == "lmt"]
+        per_action = MODEL_KINDS[kind].per_action
+        if not per_action:
+            refs = [r for r in self.refs if r.kind == kind]
             if not refs:
-                raise DockxaiError(f"no LMT in {self.data_dir / 'models'}; run `dockxai fit-lmt` first")
+                raise DockxaiError(f"no {kind.upper()} in {self.data.models_dir}; run `{self.data.model_made_by(kind)}` first")
             ref = refs[0]
         else:
             depths = self.available(kind, action)
             if depth not in depths:
                 have = ", ".join(map(str, depths)) if depths else "none"
                 raise DockxaiError(f"no {kind.upper()} of depth {depth} for {action} (fitted depths: {have}); "
-                                   f"run `dockxai fit-{kind} --action {action}`")
+                                   f"run `{self.data.model_made_by(kind, action)}`")
             ref = next(r for r in self.refs if r.kind == kind and r.action == action and r.depth == depth)
         if (ref.path, action) not in self._models:
             estimator = self._load(ref)
             outputs = getattr(estimator, "output_names_", None)
-            column = list(outputs).index(action) if outputs and action in outputs else (ACTION_COLUMNS.index(action) if kind == "lmt" else 0)
+            if outputs and action in outputs:
+                column = list(outputs).index(action)
+            else:
+                column = 0 if per_action else ACTION_COLUMNS.index(action)
             self._models[ref.path, action] = ActionModel(ref, action, estimator, column)
         return self._models[ref.path, action]
 
@@ -143,7 +108,7 @@ class ModelLibrary:
             try:
                 estimator = load_model(ref.path)
             except ValueError as error:
-                raise DockxaiError(f"{error}; refit it with `dockxai fit-{ref.kind}`") from None
+                raise DockxaiError(f"{error}; refit it with `{self.data.model_made_by(ref.kind, ref.action)}`") from None
             names = getattr(estimator, "feature_names_in_", None)
             if names is not None and tuple(names) != STATE_COLUMNS:
                 raise DockxaiError(f"{ref.path} was trained on columns {', '.join(map(str, names))}, but the simulator "
@@ -169,37 +134,6 @@ class Configuration:
         return "all" if len(self.models) == len(ACTION_COLUMNS) else ",".join(self.models)
 
 
-def parse_replacement(text: str, library: ModelLibrary, best_depths: Callable[[str, str], int]) -> Configuration:
-    """'f3=ort:8', 'all=ort:best', 'all=lmt', 'f1=nnrt:2,f2=lmt' -> a Configuration.
-
-    `best_depths(kind, action)` answers the depth that `best` stands for.
-    """
-    models: dict[str, ActionModel] = {}
-    for part in filter(None, (p.strip() for p in text.split(","))):
-        match = re.fullmatch(r"(\w+)=(\w+)(?::(\w+))?", part)
-        if not match:
-            raise DockxaiError(f"--replace '{part}' is not ACTION=KIND[:DEPTH], e.g. f3=ort:8, all=ort:best, all=lmt")
-        target, kind, depth_text = match.groups()
-        actions = ACTION_COLUMNS if target == "all" else (target,)
-        if target != "all" and target not in ACTION_COLUMNS:
-            raise DockxaiError(f"unknown action '{target}' in --replace; valid: {', '.join(ACTION_COLUMNS)}, all")
-        if kind not in MODEL_KINDS:
-            raise DockxaiError(f"unknown model kind '{kind}' in --replace; valid kinds: {', '.join(MODEL_KINDS)}")
-        for action in actions:
-            depth = None
-            if kind != "lmt":
-                if depth_text is None:
-                    raise DockxaiError(f"--replace {part}: {kind} needs a depth, e.g. {target}={kind}:3 or {target}={kind}:best")
-                if depth_text == "best":
-                    depth = best_depths(kind, action)
-                elif depth_text.isdigit():
-                    depth = int(depth_text)
-                else:
-                    raise DockxaiError(f"--replace {part}: depth must be a number or 'best'")
-            models[action] = library.get(kind, action, depth)
-    return Configuration(text, models)
-
-
 class GroupedController:
     """Drives consecutive groups of vessels, each group by one configuration.
 
@@ -207,7 +141,8 @@ class GroupedController:
     controller's own), then each group's replaced actions are overwritten by its models.
     """
 
-    def __init__(self, agent_act: Callable[[np.ndarray], np.ndarray], configurations: list[Configuration], group_size: int) -> None:
+    def __init__(self, agent_act: Callable[[np.ndarray], np.ndarray], configurations: list[Configuration],
+                 group_size: int) -> None:
         self.agent_act = agent_act
         self.configurations = configurations
         self.group_size = group_size
@@ -222,3 +157,12 @@ class GroupedController:
             for action, model in configuration.models.items():
                 actions[rows, ACTION_COLUMNS.index(action)] = model.predict(states[rows])
         return actions
+
+
+def raw_tree(estimator: object):
+    """The estimator's tree in raw input units (`TreeArrays`), or None for a model without one."""
+    for name in ("raw_tree", "raw_tree_"):  # `raw_tree_` is the name of earlier releases
+        method = getattr(estimator, name, None)
+        if callable(method):
+            return method()
+    return None

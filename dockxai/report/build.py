@@ -1,52 +1,30 @@
-"""`dockxai report`: tables and figures of the whole study, from the stage outputs only.
+"""The report's sections: tables and figures of the whole study, from the stage outputs only.
 
-Writes `report/index.html` and `report/report.md` with PNG figures beside them in the data
-directory. Nothing is refitted: every number comes from a file a stage wrote, and a section whose
-inputs are missing says which command makes them.
+`build_document(data)` reads the tables that `dockxai.layout.DataDir` names, draws the figures
+into the report folder and returns the document; nothing is refitted, and a section whose inputs
+are missing says which command makes them. `dockxai.stages.report` writes it as HTML and Markdown.
 """
 
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from dockxai import ACTION_COLUMNS, STATE_COLUMNS, __version__
+from dockxai import ACTION_COLUMNS, STATE_COLUMNS, __version__, figures
+from dockxai.layout import DataDir
 from dockxai.report import thesis
-from dockxai.report.document import Document, Figure, Heading, Missing, Paragraph, Table, to_html, to_markdown
-from dockxai.report import figures
-from dockxai.storage import atomic_path, read_provenance
-
-REPORT_DIR = Path("report")
-
-
-class Inputs:
-    """The stage outputs of a data directory, read on demand (None where a file is missing)."""
-
-    def __init__(self, data_dir: Path) -> None:
-        self.data_dir = Path(data_dir)
-
-    def path(self, relative: str) -> Path:
-        return self.data_dir / relative
-
-    def table(self, relative: str) -> pd.DataFrame | None:
-        path = self.path(relative)
-        return pd.read_parquet(path) if path.exists() else None
-
-    def provenance(self, relative: str) -> dict | None:
-        path = self.path(relative)
-        return read_provenance(path) if path.exists() else None
+from dockxai.report.document import Document, Figure, Heading, Missing, Paragraph, Table
 
 
 def _percent(value: float) -> str:
     return "–" if value is None or (isinstance(value, float) and np.isnan(value)) else f"{100 * value:.0f} %"
 
 
-def dataset_section(document: Document, inputs: Inputs, out: Path) -> None:
+def dataset_section(document: Document, data: DataDir) -> None:
     document.add(Heading("Dataset (thesis §3.3, Table 3.3, Figure 3.3)"))
-    episodes = inputs.table("episodes.parquet")
+    episodes = data.episodes.read_if_present()
     if episodes is None:
         document.add(Missing("the episodes table", "dockxai collect --episodes 500"))
         return
@@ -63,14 +41,14 @@ def dataset_section(document: Document, inputs: Inputs, out: Path) -> None:
         Paragraph(f"{len(per_episode)} episodes, {len(episodes)} samples at 1 Hz; "
                   f"{int(per_episode['collided'].sum())} episodes ended in a collision, "
                   f"{int(per_episode['docked'].sum())} ended docked."),
-        Figure(figures.start_points(episodes, out / "start_points.png").name,
+        Figure(figures.start_points(episodes, data.report_figure("start_points")).name,
                "Start points of the episodes in the harbour (thesis Figure 3.3)"),
     )
 
 
-def agent_section(document: Document, inputs: Inputs) -> None:
+def agent_section(document: Document, data: DataDir) -> None:
     document.add(Heading("The agent alone (thesis §4.1)"))
-    results = inputs.table("evaluation/closed_loop.parquet")
+    results = data.closed_loop.read_if_present()
     if results is None:
         document.add(Missing("closed-loop results", "dockxai evaluate"))
         return
@@ -81,7 +59,8 @@ def agent_section(document: Document, inputs: Inputs) -> None:
     row = agent.iloc[0]
     document.add(Table(pd.DataFrame([{
         "episodes": int(row["episodes"]), "collisions": int(row["collisions"]),
-        "collision rate [95 % CI]": f"{_percent(row['collision_rate'])} [{_percent(row['collision_low'])}, {_percent(row['collision_high'])}]",
+        "collision rate [95 % CI]":
+            f"{_percent(row['collision_rate'])} [{_percent(row['collision_low'])}, {_percent(row['collision_high'])}]",
         "docked": _percent(row["docked_rate"]), "mean time to dock (s)": row["mean_time_to_dock"],
         "thesis collision rate": _percent(thesis.SUMMARY["agent"]["failure"]),
     }]), "The PPO agent over the evaluation starts", digits=0))
@@ -93,13 +72,13 @@ def _closed_loop_rates(results: pd.DataFrame | None) -> dict[str, float]:
     return dict(zip(results["configuration"], results["collision_rate"]))
 
 
-def lmt_section(document: Document, inputs: Inputs) -> None:
+def lmt_section(document: Document, data: DataDir) -> None:
     document.add(Heading("Linear Model Tree (thesis §4.2, Table 4.2)"))
-    metrics = inputs.table("metrics/lmt.parquet")
+    metrics = data.lmt_metrics.read_if_present()
     if metrics is None:
         document.add(Missing("the LMT and its metrics", "dockxai fit-lmt"))
         return
-    rates = _closed_loop_rates(inputs.table("evaluation/closed_loop.parquet"))
+    rates = _closed_loop_rates(data.closed_loop.read_if_present())
     test = metrics[metrics["split"] == "test"].set_index("action")
     rows = [{"action": a, "MAE": test.loc[a, "mae"], "MSE": test.loc[a, "mse"], "R2": test.loc[a, "r2"],
              "thesis R2": thesis.LMT_R2[a], "collision rate": _percent(rates.get(f"lmt:{a}", np.nan)),
@@ -115,10 +94,10 @@ def lmt_section(document: Document, inputs: Inputs) -> None:
         document.add(Missing("LMT closed-loop rates", "dockxai evaluate"))
 
 
-def ort_sections(document: Document, inputs: Inputs, out: Path) -> None:
+def ort_sections(document: Document, data: DataDir) -> None:
     document.add(Heading("Optimal Regression Trees (thesis §4.3, Tables 4.4–4.8)"))
-    rates = _closed_loop_rates(inputs.table("evaluation/closed_loop.parquet"))
-    logs = {a: inputs.table(f"metrics/ort_{a}.parquet") for a in ACTION_COLUMNS}
+    rates = _closed_loop_rates(data.closed_loop.read_if_present())
+    logs = {a: data.ort_log(a).read_if_present() for a in ACTION_COLUMNS}
     for action in ("f3", "f1", "f2", "a1", "a2"):
         log = logs[action]
         document.add(Heading(f"ORT for {action}", level=3))
@@ -129,29 +108,32 @@ def ort_sections(document: Document, inputs: Inputs, out: Path) -> None:
         rows = []
         for row in best.itertuples(index=False):
             reference = thesis.ORT_R2[action]
-            rows.append({"depth": int(row.depth), "lambda": f"{row.regression_lambda:g}", "MAE": row.test_mae, "MSE": row.test_mse,
+            rows.append({"depth": int(row.depth), "lambda": f"{row.regression_lambda:g}",
+                         "MAE": row.test_mae, "MSE": row.test_mse,
                          "R2": row.test_r2, "thesis R2": reference[row.depth - 1] if row.depth <= len(reference) else np.nan,
                          "collision rate": _percent(rates.get(f"ort:{action}:{int(row.depth)}", np.nan)),
                          **({"thesis collision rate": _percent(thesis.ORT_F3_FAILURE[row.depth - 1])}
                             if action == "f3" and row.depth <= 10 else {})})
-        document.add(Table(pd.DataFrame(rows), f"Best ORT per depth for {action} (test split) and its closed-loop collision rate"))
+        document.add(Table(pd.DataFrame(rows),
+                           f"Best ORT per depth for {action} (test split) and its closed-loop collision rate"))
     available = {a: log for a, log in logs.items() if log is not None}
     if available:
-        document.add(Figure(figures.fit_time(available, out / "ort_fit_time.png").name,
+        document.add(Figure(figures.fit_time(available, data.report_figure("ort_fit_time")).name,
                             "Fit time of the ORT search against depth, summed over lambdas (thesis Figure 4.8)"))
 
 
-def depth_one_tree_section(document: Document, inputs: Inputs, out: Path) -> None:
+def depth_one_tree_section(document: Document, data: DataDir) -> None:
     document.add(Heading("The depth-1 ORT for f3 (thesis Figure 4.12, Table 4.3)"))
-    path = inputs.path("models/ort/f3/depth_1.json")
+    path = data.model("ort", "f3", 1)
     if not path.exists():
         document.add(Missing("the depth-1 ORT for f3", "dockxai fit-ort --action f3 --max-depth 10"))
         return
+    from dockxai.evaluation.models import raw_tree
     from dockxai.trees.export import export_text, load_model
 
     model = load_model(path)
-    tree = model.raw_tree_()
-    document.add(Figure(figures.tree_drawing(tree, list(STATE_COLUMNS), out / "ort_f3_depth1.png").name,
+    tree = raw_tree(model)
+    document.add(Figure(figures.tree_drawing(tree, list(STATE_COLUMNS), data.report_figure("ort_f3_depth1")).name,
                         "The depth-1 ORT for f3: its split and the linear model of each leaf"))
     leaves = np.flatnonzero(tree.children_left < 0)
     rows = [{"leaf": int(n), "samples": int(tree.n_node_samples[n]), "intercept": tree.intercept[n, 0],
@@ -160,9 +142,9 @@ def depth_one_tree_section(document: Document, inputs: Inputs, out: Path) -> Non
                  Paragraph("Rules: " + " / ".join(export_text(model, feature_names=list(STATE_COLUMNS)).splitlines())))
 
 
-def chosen_section(document: Document, inputs: Inputs) -> None:
+def chosen_section(document: Document, data: DataDir) -> None:
     document.add(Heading("ORTs chosen to replace the whole agent (thesis Table 4.9)"))
-    chosen = inputs.table("evaluation/chosen_depths.parquet")
+    chosen = data.chosen_depths.read_if_present()
     if chosen is None or chosen.empty:
         document.add(Missing("the chosen depths", "dockxai fit-ort --action all && dockxai evaluate"))
         return
@@ -173,17 +155,19 @@ def chosen_section(document: Document, inputs: Inputs) -> None:
                  Table(chosen[["action", "depth", "collision rate", "thesis depth"]], "Chosen depth per action", digits=0))
 
 
-def summary_section(document: Document, inputs: Inputs) -> None:
+def summary_section(document: Document, data: DataDir) -> None:
     document.add(Heading("Summary (thesis Table 4.10)"))
-    offline, results = inputs.table("evaluation/offline.parquet"), inputs.table("evaluation/closed_loop.parquet")
+    offline, results = data.offline.read_if_present(), data.closed_loop.read_if_present()
     if offline is None or results is None:
         document.add(Missing("offline and closed-loop results", "dockxai evaluate"))
         return
     rates = _closed_loop_rates(results)
     pooled = offline[offline["action"] == "all"].set_index("model")
     rows = [{"controller": "PPO agent", "MAE": np.nan, "MSE": np.nan, "R2": np.nan,
-             "collision rate": _percent(rates.get("agent", np.nan)), "thesis": f"collisions {_percent(thesis.SUMMARY['agent']['failure'])}"}]
-    for model, name, key, config in (("lmt", "LMT (all actions)", "lmt", "lmt:all"), ("ort-five", "five ORTs", "five ORTs", "ort:all:chosen")):
+             "collision rate": _percent(rates.get("agent", np.nan)),
+             "thesis": f"collisions {_percent(thesis.SUMMARY['agent']['failure'])}"}]
+    controllers = (("lmt", "LMT (all actions)", "lmt", "lmt:all"), ("ort-five", "five ORTs", "five ORTs", "ort:all:chosen"))
+    for model, name, key, config in controllers:
         if model in pooled.index:
             reference = thesis.SUMMARY[key]
             rows.append({"controller": name, "MAE": pooled.loc[model, "mae"], "MSE": pooled.loc[model, "mse"],
@@ -197,11 +181,11 @@ def summary_section(document: Document, inputs: Inputs) -> None:
                            "NNRTs replacing their action in closed loop", digits=2))
 
 
-def nnrt_section(document: Document, inputs: Inputs, out: Path) -> None:
+def nnrt_section(document: Document, data: DataDir) -> None:
     document.add(Heading("Near-optimal Nonlinear Regression Trees (thesis §4.4, Figure 4.22)"))
     found = False
     for action in ACTION_COLUMNS:
-        metrics = inputs.table(f"metrics/nnrt_{action}.parquet")
+        metrics = data.nnrt_metrics(action).read_if_present()
         if metrics is None:
             continue
         found = True
@@ -212,45 +196,49 @@ def nnrt_section(document: Document, inputs: Inputs, out: Path) -> None:
         if action == "f3":
             caption += f"; the thesis' best: R2 {thesis.NNRT_F3['r2']}, MAE {thesis.NNRT_F3['mae']}"
         document.add(Table(table, caption))
-        loss = inputs.table(f"metrics/nnrt_{action}_loss.parquet")
+        loss = data.nnrt_loss(action).read_if_present()
         if loss is not None and len(loss):
-            document.add(Figure(figures.loss_curves(loss, best, out / f"nnrt_{action}_loss.png").name,
+            document.add(Figure(figures.loss_curves(loss, best, data.report_figure(f"nnrt_{action}_loss")).name,
                                 f"Training and validation loss of the chosen NNRTs for {action} (thesis Figure 4.22)"))
     if not found:
         document.add(Missing("NNRTs", "dockxai fit-nnrt --action all --max-depth 4"))
 
 
-def scenario_sections(document: Document, inputs: Inputs, out: Path) -> None:
+def scenario_sections(document: Document, data: DataDir) -> None:
     document.add(Heading("Scenarios from the thesis' Table 4.1 pose (Figures 4.1–4.21)"))
-    traces = inputs.table("evaluation/scenarios.parquet")
+    traces = data.scenarios.read_if_present()
     if traces is None:
         document.add(Missing("scenario traces", "dockxai evaluate"))
         return
     for name, trace in traces.groupby("configuration", sort=False):
         slug = name.replace(":", "_")
-        outcome = "collided" if trace["collided"].iloc[0] else ("docked" if trace["docked"].iloc[0] else "neither docked nor collided")
+        outcome = ("collided" if trace["collided"].iloc[0]
+                   else "docked" if trace["docked"].iloc[0] else "neither docked nor collided")
         document.add(Heading(f"{name}: {outcome} after {int(trace['t'].iloc[-1])} s", level=3))
-        document.add(Figure(figures.scenario_trajectory(trace, name, out / f"scenario_{slug}_trajectory.png").name,
+        document.add(Figure(figures.scenario_trajectory(trace, name, data.report_figure(f"scenario_{slug}_trajectory")).name,
                             f"Trajectory ({name})"))
-        document.add(Figure(figures.scenario_actions(trace, name, out / f"scenario_{slug}_actions.png").name,
+        document.add(Figure(figures.scenario_actions(trace, name, data.report_figure(f"scenario_{slug}_actions")).name,
                             f"Actions of the controller beside the agent's ({name})"))
-        document.add(Figure(figures.scenario_states(trace, name, out / f"scenario_{slug}_states.png").name, f"States ({name})"))
-        importance = figures.scenario_importance(trace, name, out / f"scenario_{slug}_importance.png")
+        document.add(Figure(figures.scenario_states(trace, name, data.report_figure(f"scenario_{slug}_states")).name,
+                            f"States ({name})"))
+        importance = figures.scenario_importance(trace, name, data.report_figure(f"scenario_{slug}_importance"))
         if importance is not None:
-            document.add(Figure(importance.name, f"Feature importance of each tree-driven action (eq. 2.29; gaps: constant leaf) ({name})"))
+            document.add(Figure(importance.name,
+                                f"Feature importance of each tree-driven action (eq. 2.29; gaps: constant leaf) ({name})"))
 
 
-def provenance_section(document: Document, inputs: Inputs) -> None:
+def provenance_section(document: Document, data: DataDir) -> None:
     document.add(Heading("How this was made"))
     rows = []
-    for relative in ["episodes.parquet", "metrics/lmt.parquet",
-                     *[f"metrics/ort_{a}.parquet" for a in ACTION_COLUMNS],
-                     *[f"metrics/nnrt_{a}.parquet" for a in ACTION_COLUMNS], "evaluation/closed_loop.parquet"]:
-        record = inputs.provenance(relative)
-        if record is None:
+    tables = [data.episodes, data.lmt_metrics, *[data.ort_log(a) for a in ACTION_COLUMNS],
+              *[data.nnrt_metrics(a) for a in ACTION_COLUMNS], data.closed_loop]
+    for table in tables:
+        if not table.exists():
             continue
+        record = table.provenance()
         parameters = json.dumps(record.get("parameters", {}), sort_keys=True, default=str)
-        rows.append({"file": relative, "stage": record.get("stage"), "seed": record.get("seed"),
+        rows.append({"file": table.path.relative_to(data.root).as_posix(), "stage": record.get("stage"),
+                     "seed": record.get("seed"),
                      "dockxai": record.get("dockxai_version"), "created": record.get("created"),
                      "parameters": parameters if len(parameters) < 160 else parameters[:157] + "..."})
     if rows:
@@ -258,27 +246,19 @@ def provenance_section(document: Document, inputs: Inputs) -> None:
     document.add(Paragraph(f"Report written by dockxai {__version__} from the files above; no fit was rerun."))
 
 
-def build_report(data_dir: Path) -> tuple[Path, Path]:
-    """Write report/index.html and report/report.md (figures beside them); returns both paths."""
-    inputs = Inputs(data_dir)
-    out = Path(data_dir) / REPORT_DIR
-    out.mkdir(parents=True, exist_ok=True)
+def build_document(data: DataDir) -> Document:
+    """The whole report, its figures drawn into `data.report_dir` (which must exist)."""
     document = Document("dockxai: explaining a docking agent with regression trees")
     document.add(Paragraph("Each table stands beside the thesis' values (J. Løver, NTNU 2021) where it has them; "
                            "those come from its own agent and data, so they are a reference, not a target."))
-    dataset_section(document, inputs, out)
-    agent_section(document, inputs)
-    lmt_section(document, inputs)
-    ort_sections(document, inputs, out)
-    depth_one_tree_section(document, inputs, out)
-    chosen_section(document, inputs)
-    summary_section(document, inputs)
-    nnrt_section(document, inputs, out)
-    scenario_sections(document, inputs, out)
-    provenance_section(document, inputs)
-    markdown, page = out / "report.md", out / "index.html"
-    with atomic_path(markdown) as temporary:
-        temporary.write_text(to_markdown(document))
-    with atomic_path(page) as temporary:
-        temporary.write_text(to_html(document))
-    return page, markdown
+    dataset_section(document, data)
+    agent_section(document, data)
+    lmt_section(document, data)
+    ort_sections(document, data)
+    depth_one_tree_section(document, data)
+    chosen_section(document, data)
+    summary_section(document, data)
+    nnrt_section(document, data)
+    scenario_sections(document, data)
+    provenance_section(document, data)
+    return document

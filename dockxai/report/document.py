@@ -55,9 +55,6 @@ class Document:
     def add(self, *blocks: Block) -> None:
         self.blocks.extend(blocks)
 
-    def figures(self) -> list[str]:
-        return [b.file for b in self.blocks if isinstance(b, Figure)]
-
 
 def _cell(value, digits: int) -> str:
     if isinstance(value, float):

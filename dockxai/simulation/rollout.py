@@ -42,20 +42,12 @@ class Rollout:
     """(T + 1, N) True while the vessel has not collided, when recorded."""
     collided: np.ndarray
     """(N,) True where the hull touched land."""
-    collision_time: np.ndarray
-    """(N,) second of the collision, -1 where none."""
     docked: np.ndarray
     """(N,) True where the final state meets the docking criterion (and no collision)."""
     time_to_dock: np.ndarray
     """(N,) first second from which the vessel stayed docked to the end; NaN where it did not."""
     least_d_obs: np.ndarray
     """(N,) least distance to the shore over the episode (m)."""
-    returns: np.ndarray
-    """(N,) summed reward."""
-    final_eta: np.ndarray
-    """(N, 3) last pose."""
-    final_nu: np.ndarray
-    """(N, 3) last body velocities."""
 
 
 def rollout(
@@ -116,13 +108,9 @@ def rollout(
         rewards=trace.rewards if trace else None,
         alive=trace.alive if trace else None,
         collided=collided,
-        collision_time=collision_time,
         docked=~collided & ~np.isnan(docked_since),
         time_to_dock=docked_since,
         least_d_obs=least_d_obs,
-        returns=returns,
-        final_eta=core.eta.copy(),
-        final_nu=core.nu.copy(),
     )
 
 

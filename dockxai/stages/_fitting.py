@@ -1,22 +1,19 @@
 """What the per-depth tree stages (`fit-ort`, `fit-nnrt`) share: data splits of one action,
-option checks, scores, and choosing and saving the best tree of each depth."""
+scores, and choosing and saving the best tree of each depth."""
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
 from dockxai import ACTION_COLUMNS, STATE_COLUMNS
-from dockxai.dataset import episodes_path, split_arrays
+from dockxai.dataset import split_arrays
 from dockxai.errors import DockxaiError
-from dockxai.evaluation.metrics import regression_scores
+from dockxai.layout import DataDir
 from dockxai.storage import provenance
-from dockxai.trees.export import save_model
 
 
 @dataclass(frozen=True)
@@ -39,40 +36,25 @@ class ActionSplits:
 def check_action(action: str) -> tuple[str, ...]:
     """The actions an `--action` value stands for (one action, or all five)."""
     if action != "all" and action not in ACTION_COLUMNS:
-        raise DockxaiError(f"unknown action '{action}'; choose one of {' '.join(ACTION_COLUMNS)} all")
+        raise DockxaiError(f"unknown --action '{action}'; choose one of {' '.join(ACTION_COLUMNS)} all")
     return ACTION_COLUMNS if action == "all" else (action,)
-
-
-def parse_lambdas(text: str, example: str) -> tuple[float, ...]:
-    """Penalty weights from a comma list such as `example`; DockxaiError if empty or not numbers."""
-    parts = [part.strip() for part in text.split(",") if part.strip()]
-    try:
-        values = tuple(float(part) for part in parts)
-    except ValueError:
-        raise DockxaiError(f"--lambdas '{text}' is not a comma list of numbers; pass e.g. {example}") from None
-    return check_lambdas(values, example)
-
-
-def check_lambdas(lambdas: Sequence[float], example: str) -> tuple[float, ...]:
-    """Non-empty, finite, non-negative penalty weights."""
-    if len(lambdas) == 0:
-        raise DockxaiError(f"--lambdas is empty; pass a comma list such as {example}")
-    if not all(math.isfinite(value) and value >= 0 for value in lambdas):
-        raise DockxaiError(f"--lambdas must be finite numbers >= 0, got {','.join(map(str, lambdas))}")
-    return tuple(lambdas)
 
 
 def split_scores(split: str, model: Any, X: pd.DataFrame, y: pd.Series) -> dict[str, float]:
     """`<split>_mae`, `<split>_mse`, `<split>_r2` of a fitted model."""
+    from dockxai.evaluation.metrics import regression_scores
+
     return {f"{split}_{name}": value for name, value in regression_scores(y, model.predict(X)).items()}
 
 
 def save_best_per_depth(
-    data_dir: Path, stage: str, kind: str, action: str, fits: list[tuple[dict[str, Any], Any]],
+    data: DataDir, stage: str, kind: str, action: str, fits: list[tuple[dict[str, Any], Any]],
     columns: Sequence[str], settings: dict[str, Any], seed: int,
 ) -> pd.DataFrame:
-    """Mark the best fit of each depth (by validation R^2) as `chosen`, save those models to
-    `models/<kind>/<action>/depth_<d>.json`, and return the table of every fit."""
+    """Mark the best fit of each depth (by validation R^2) as `chosen`, save those models where
+    `data.model(kind, action, depth)` names them, and return the table of every fit."""
+    from dockxai.trees.export import save_model
+
     table = pd.DataFrame([row for row, _ in fits], columns=[c for c in columns if c != "chosen"])
     best = table.groupby("depth")["validation_r2"].idxmax()
     table["chosen"] = table.index.isin(best.to_numpy())
@@ -80,6 +62,8 @@ def save_best_per_depth(
         row, model = fits[index]
         chosen = {key: row[key] for key in ("depth", "regression_lambda", "cp") if key in row}
         record = provenance(stage, parameters={**settings, "action": action, **chosen}, seed=seed,
-                            inputs=[episodes_path(data_dir)])
-        save_model(model, Path(data_dir) / "models" / kind / action / f"depth_{row['depth']}.json", provenance=record)
+                            inputs=[data.episodes.path])
+        path = data.model(kind, action, row["depth"])
+        data.create(path.parent)
+        save_model(model, path, provenance=record)
     return table

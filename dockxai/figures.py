@@ -147,7 +147,8 @@ def loss_curves(loss, chosen, path: Path) -> Path:
     for row in chosen.itertuples(index=False):
         mine = loss[(loss["depth"] == row.depth) & np.isclose(loss["regression_lambda"], row.regression_lambda)]
         line, = ax.plot(mine["epoch"], mine["train_loss"], label=f"depth {row.depth} train")
-        ax.plot(mine["epoch"], mine["validation_loss"], linestyle="--", color=line.get_color(), label=f"depth {row.depth} validation")
+        ax.plot(mine["epoch"], mine["validation_loss"], linestyle="--", color=line.get_color(),
+                label=f"depth {row.depth} validation")
     ax.set_xlabel("epoch")
     ax.set_ylabel("loss (mean squared error)")
     ax.set_yscale("log")

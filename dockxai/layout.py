@@ -1,0 +1,459 @@
+"""The data directory: every file the stages hand to each other, its schema and who writes it.
+
+`DataDir(root)` names each file (`data.episodes`, `data.ort_log("f3")`, `data.model("ort", "f3", 8)`,
+...). A table is read and written through it: `data.lmt_metrics.read()` checks the columns and
+their kinds and, for a missing or stale file, raises one line naming the command that rewrites it;
+`write` refuses a frame whose columns differ from the schema, so `docs/schemas.md`, generated from
+the specs below by `docs/generate_schemas.py`, is what the stages write.
+
+Model files are named by kind through a small registry (`MODEL_KINDS`, extended with
+`register_model_kind`): a kind has either one file for all actions (`models/<kind>.json`) or one
+file per action and depth (`models/<kind>/<action>/depth_<d>.json`).
+
+Importing this module is cheap (no pandas): the CLI imports it for every command.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from dockxai import ACTION_COLUMNS, POSE_COLUMNS, STATE_COLUMNS
+from dockxai.errors import DockxaiError
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+KINDS = ("float", "int", "bool", "str")
+"""Column kinds a schema may name (see `dockxai.storage.read_table`)."""
+
+_DTYPES = {"float": "float64", "int": "int64", "bool": "bool", "str": "object"}
+"""The pandas dtype of an empty column of each kind."""
+
+
+@dataclass(frozen=True)
+class Columns:
+    """One column, or a group of columns of one kind and meaning (e.g. the nine states)."""
+
+    names: tuple[str, ...]
+    kind: str
+    meaning: str
+    label: str = ""
+    """How docs/schemas.md names a group (e.g. `x_tilde ... psi_tilde`); empty: the names."""
+
+    @property
+    def title(self) -> str:
+        return self.label or ", ".join(self.names)
+
+
+def column(name: str, kind: str, meaning: str) -> Columns:
+    """A single column of a schema."""
+    return Columns((name,), kind, meaning)
+
+
+@dataclass(frozen=True)
+class TableSpec:
+    """What one Parquet table of the data directory holds and which command writes it.
+
+    `pattern` and `made_by` may hold `{action}`, filled in when the file is named.
+    """
+
+    pattern: str
+    made_by: str
+    about: str
+    columns: tuple[Columns, ...]
+
+    @cached_property
+    def schema(self) -> dict[str, str]:
+        """Column name -> kind, in the order the table stores them."""
+        return {name: group.kind for group in self.columns for name in group.names}
+
+
+@dataclass(frozen=True)
+class ModelKind:
+    """A kind of fitted model and where its files live."""
+
+    name: str
+    """Kind as written in model files and configuration names (`lmt`, `ort`, ...)."""
+    made_by: str
+    """Command that fits it (`{action}` is filled in for per-action kinds)."""
+    per_action: bool
+    """One file per action and depth (True) or one file for all five actions (False)."""
+    log: str | None = None
+    """Name in TABLES of its per-action search log, which has `depth`, `validation_r2` and `chosen`."""
+
+
+MODEL_KINDS: dict[str, ModelKind] = {}
+"""The known model kinds by name, in the order files are listed."""
+
+
+def register_model_kind(kind: ModelKind) -> ModelKind:
+    """Add a model kind (a new learner stage calls this at import of the layout's users)."""
+    if kind.name in MODEL_KINDS and MODEL_KINDS[kind.name] != kind:
+        raise ValueError(f"model kind '{kind.name}' is already registered differently")
+    MODEL_KINDS[kind.name] = kind
+    return kind
+
+
+register_model_kind(ModelKind("lmt", "dockxai fit-lmt", per_action=False))
+register_model_kind(ModelKind("ort", "dockxai fit-ort --action {action}", per_action=True, log="ort_log"))
+register_model_kind(ModelKind("nnrt", "dockxai fit-nnrt --action {action}", per_action=True, log="nnrt_metrics"))
+
+
+@dataclass(frozen=True)
+class ModelRef:
+    """Where one fitted model lives: kind, the action it drives (None: all five), depth."""
+
+    kind: str
+    action: str | None
+    depth: int | None
+    path: Path
+
+    @property
+    def label(self) -> str:
+        """Short name: `lmt`, `ort:f3:8`, `nnrt:a1:2`."""
+        return self.kind if self.action is None else f"{self.kind}:{self.action}:{self.depth}"
+
+
+_STATES = Columns(STATE_COLUMNS, "float", "the nine observed states, raw units", "x_tilde ... psi_tilde")
+_POSE = Columns(POSE_COLUMNS, "float", "pose in the harbour frame", "x, y, psi")
+_ACTIONS = Columns(ACTION_COLUMNS, "float", "normalized actions in [-1, 1]", "f1 ... a2")
+_SCORES = tuple(column(f"{split}_{score}", "float", f"{label} on the {split} split")
+                for split in ("validation", "test") for score, label in (("mae", "MAE"), ("mse", "MSE"), ("r2", "R^2")))
+
+
+def _scenario_columns() -> tuple[Columns, ...]:
+    groups: list[Columns] = []
+    for action in ACTION_COLUMNS:
+        groups += [
+            column(action, "float", f"the controller's {action} (NaN in the last state)"),
+            column(f"agent_{action}", "float", f"the agent's {action} in the same state"),
+            Columns(tuple(f"importance_{action}_{state}" for state in STATE_COLUMNS), "float",
+                    f"feature importance of each state for {action} when a tree drives it (thesis eq. 2.29; "
+                    "NaN where the agent drives it or the leaf is constant)", f"importance_{action}_<state>"),
+        ]
+    return tuple(groups)
+
+
+TABLES: dict[str, TableSpec] = {
+    "episodes": TableSpec(
+        "episodes.parquet", "dockxai collect",
+        "One row per second in which the agent acted (the state of a collision has no action and no row). "
+        "Provenance also records `samples_per_split` and the agent file's SHA-256 (`parameters.agent_sha256`). "
+        "The start pose of an episode is its row `t == 0`.",
+        (column("episode", "int", "episode number, 0..N-1"), column("t", "int", "second of the episode"),
+         column("split", "str", "train, validation or test (whole episodes)"), _POSE, _STATES,
+         Columns(ACTION_COLUMNS, "float", "the agent's deterministic action, normalized", "f1 ... a2"),
+         column("collided", "bool", "the episode ended in a collision"),
+         column("docked", "bool", "the episode ended docked (distance < 5 m, heading < 5 deg, speed < 0.1 m/s)")),
+    ),
+    "simulate_trace": TableSpec(
+        "simulate/trace.parquet", "dockxai simulate",
+        "One episode from one pose, one row per second; the last row is the final state (no action). "
+        "Plots beside it: `trajectory.png`, `actions.png`, `states.png`.",
+        (column("t", "int", "second of the episode"), _POSE, _STATES, _ACTIONS,
+         Columns(("f1_kN", "f2_kN", "f3_kN", "a1_rad", "a2_rad"), "float", "the actions in physical units",
+                 "f1_kN ... a2_rad"),
+         column("reward", "float", "reward of the step into this state (NaN at t = 0)")),
+    ),
+    "simulate_episodes": TableSpec(
+        "simulate/episodes.parquet", "dockxai simulate --episodes N",
+        "One row per random start.",
+        (column("episode", "int", "episode number"),
+         Columns(("x0", "y0", "psi0", "u0"), "float", "start pose (m, m, rad) and surge speed (m/s)"),
+         column("collided", "bool", "the hull touched land"), column("docked", "bool", "the episode ended docked"),
+         column("time_to_dock", "float", "second from which the vessel stayed docked to the end (NaN if it did not)"),
+         column("least_d_obs", "float", "least distance to the shore (m)")),
+    ),
+    "training_log": TableSpec(
+        "agent/training_log.parquet", "dockxai train-agent",
+        "One row per training chunk of `dockxai train-agent` (written by `dockxai.agent.train`).",
+        (column("phase", "str", "learning phase"), column("fraction", "float", "fraction of the phase's start region"),
+         Columns(("total_steps", "phase_steps"), "int", "environment steps in all and in this phase"),
+         column("wall_seconds", "float", "training time so far (s)"),
+         column("train_return", "float", "mean return of the training episodes"),
+         Columns(("train_collided", "train_docked"), "float", "rates over the training episodes"),
+         Columns(("eval_docked", "eval_collided"), "float",
+                 "rates of the deterministic policy on fixed starts of the current region")),
+    ),
+    "lmt_metrics": TableSpec(
+        "metrics/lmt.parquet", "dockxai fit-lmt",
+        "`all` pools the five actions: MAE and MSE over every entry, R^2 as 1 - total squared error / total variance.",
+        (column("model", "str", "`lmt`"), column("action", "str", "f1 ... a2, or `all`"),
+         column("split", "str", "validation or test"),
+         Columns(("mae", "mse", "r2"), "float", "regression scores of the split"),
+         column("n_leaves", "int", "leaves of the tree"), column("max_depth", "int", "depth of the deepest leaf"),
+         column("fit_seconds", "float", "time to grow the tree (s)")),
+    ),
+    "ort_log": TableSpec(
+        "metrics/ort_{action}.parquet", "dockxai fit-ort --action {action}",
+        "The ORT search log of one action: one row per (depth, lambda) fit; the chosen fit of each depth "
+        "is saved as `models/ort/<action>/depth_<d>.json`.",
+        (column("action", "str", "the action imitated"), column("depth", "int", "maximum depth"),
+         column("regression_lambda", "float", "lasso weight of the leaves"),
+         column("cp", "float", "complexity parameter tuned on the validation split"),
+         column("restarts", "int", "local-search restarts"), column("n_leaves", "int", "leaves of the tree"),
+         column("training_objective", "float", "objective on the training split"), *_SCORES,
+         column("fit_seconds", "float", "time of the fit (s)"),
+         column("chosen", "bool", "best validation R^2 of its depth")),
+    ),
+    "nnrt_metrics": TableSpec(
+        "metrics/nnrt_{action}.parquet", "dockxai fit-nnrt --action {action}",
+        "The NNRT fits of one action: one row per (depth, lambda) fit; the chosen fit of each depth is saved "
+        "as `models/nnrt/<action>/depth_<d>.json`.",
+        (column("action", "str", "the action imitated"), column("depth", "int", "depth"),
+         column("regression_lambda", "float", "ridge weight of the leaves"), *_SCORES,
+         column("fit_seconds", "float", "time of the fit (s)"), column("epochs", "int", "epochs run after annealing"),
+         column("chosen", "bool", "best validation R^2 of its depth")),
+    ),
+    "nnrt_loss": TableSpec(
+        "metrics/nnrt_{action}_loss.parquet", "dockxai fit-nnrt --action {action}",
+        "Loss curves of every NNRT fit of one action (thesis Figure 4.22).",
+        (column("depth", "int", "depth"), column("regression_lambda", "float", "ridge weight"),
+         column("epoch", "int", "epoch, 0 before the first"),
+         Columns(("train_loss", "validation_loss"), "float", "mean squared error on each split")),
+    ),
+    "closed_loop": TableSpec(
+        "evaluation/closed_loop.parquet", "dockxai evaluate",
+        "One row per configuration (`agent`, `lmt:f1` ... `lmt:all`, `ort:f3:8`, `nnrt:a1:2`, `ort:all:chosen`); "
+        "every configuration sails the same starts.",
+        (column("configuration", "str", "who drives"), column("kind", "str", "model kinds driving, `+`-joined, or `agent`"),
+         column("replaced", "str", "replaced actions: none, all or e.g. f3"),
+         column("depth", "int", "depth of the trees when they share one, else -1"),
+         column("episodes", "int", "starts sailed"), column("collisions", "int", "episodes that hit land"),
+         Columns(("collision_rate", "collision_low", "collision_high"), "float", "collision rate and its 95 % Wilson interval"),
+         Columns(("docked_rate", "docked_low", "docked_high"), "float", "docked rate and its 95 % Wilson interval"),
+         column("mean_time_to_dock", "float", "mean time to dock over docked episodes (s)"),
+         column("least_d_obs", "float", "least distance to the shore over all episodes (m)"),
+         column("mean_least_d_obs", "float", "mean over episodes of each one's least distance to the shore (m)")),
+    ),
+    "chosen_depths": TableSpec(
+        "evaluation/chosen_depths.parquet", "dockxai evaluate",
+        "Per action, the ORT depth with the lowest single-action collision rate, ties to the shallower (thesis Table 4.9).",
+        (column("action", "str", "action"), column("depth", "int", "chosen depth"),
+         column("collision_rate", "float", "its collision rate"),
+         column("fitted_depths", "str", "comma list of the fitted depths")),
+    ),
+    "offline": TableSpec(
+        "evaluation/offline.parquet", "dockxai evaluate",
+        "Scores on the test split of every model, and of the LMT and the five chosen ORTs over all actions.",
+        (column("model", "str", "lmt, ort, nnrt or ort-five"), column("action", "str", "action, or `all`"),
+         column("depth", "int", "depth, -1 where none"), Columns(("mae", "mse", "r2"), "float", "test-split scores")),
+    ),
+    "scenarios": TableSpec(
+        "evaluation/scenarios.parquet", "dockxai evaluate",
+        "Per traced configuration and second, from the thesis' Table 4.1 pose.",
+        (column("configuration", "str", "who drives"), column("t", "int", "second"), _POSE, _STATES,
+         *_scenario_columns(), column("collided", "bool", "the episode hit land"),
+         column("docked", "bool", "the episode ended docked")),
+    ),
+}
+"""Every table of the data directory by name, in the order of docs/schemas.md."""
+
+OTHER_FILES: tuple[tuple[str, str, str], ...] = (
+    ("models/lmt.json", "dockxai fit-lmt", "the LMT (one tree for all five actions); see models.md"),
+    ("models/<kind>/<action>/depth_<d>.json", "dockxai fit-ort / fit-nnrt",
+     "the chosen tree of each depth for one action; see models.md"),
+    ("simulate/trajectory.png, actions.png, states.png", "dockxai simulate", "plots of the one-pose episode"),
+    ("agent/agent.pt, checkpoint files", "dockxai train-agent", "the trained agent (weights only; see models.md)"),
+    ("report/index.html, report/report.md, report/*.png", "dockxai report", "the report and its figures"),
+)
+"""Files that are not tables: (path, command, what it is), for docs/schemas.md."""
+
+_DEPTH_FILE = re.compile(r"depth_(\d+)\.json$")
+
+
+@dataclass(frozen=True)
+class TableFile:
+    """One table of a data directory: its path, schema and the command that writes it."""
+
+    data: DataDir
+    spec: TableSpec
+    path: Path
+    made_by: str
+
+    def exists(self) -> bool:
+        return self.path.exists()
+
+    def read(self) -> pd.DataFrame:
+        """The table, its columns and kinds checked; DockxaiError naming `made_by` otherwise."""
+        from dockxai.storage import read_table  # pandas is imported on first read, not with the layout
+
+        return read_table(self.path, self.spec.schema, made_by=self.made_by)
+
+    def read_if_present(self) -> pd.DataFrame | None:
+        """`read()`, or None when the file does not exist."""
+        return self.read() if self.exists() else None
+
+    def provenance(self) -> dict[str, Any]:
+        """The provenance record stored in the table (see `dockxai.storage.provenance`)."""
+        from dockxai.storage import read_provenance
+
+        return read_provenance(self.path)
+
+    def write(self, frame: pd.DataFrame, record: dict[str, Any]) -> Path:
+        """Write `frame` atomically with its provenance `record`.
+
+        The columns must be the schema's, in order (a mismatch is a bug of the writing stage and
+        raises ValueError); an empty frame gets the schema's dtypes.
+        """
+        from dockxai.storage import write_table
+
+        names = list(self.spec.schema)
+        if list(frame.columns) != names:
+            raise ValueError(f"{self.spec.pattern}: columns {list(frame.columns)} differ from its schema {names}")
+        if frame.empty:
+            frame = frame.astype({name: _DTYPES[kind] for name, kind in self.spec.schema.items()})
+        self.data.create(self.path.parent)
+        return write_table(frame, self.path, record)
+
+
+class DataDir:
+    """The files of one data directory (`--data-dir`), named in one place."""
+
+    def __init__(self, root: str | Path) -> None:
+        self.root = Path(root)
+
+    def __repr__(self) -> str:
+        return f"DataDir({str(self.root)!r})"
+
+    def create(self, *folders: Path) -> None:
+        """Make the data directory and `folders` inside it: the one place where they are created.
+
+        Raises DockxaiError naming the folder and the fix when the operating system refuses.
+        """
+        for folder in (self.root, *folders):
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+            except OSError as error:
+                raise DockxaiError(f"cannot create the folder {folder} ({error.strerror or error}); "
+                                   "pass --data-dir a folder you can write to") from None
+
+    def table(self, name: str, *, action: str | None = None) -> TableFile:
+        """The table `name` of TABLES; `action` fills the per-action tables' `{action}`."""
+        spec = TABLES[name]
+        fields = {"action": action}
+        return TableFile(self, spec, self.root / spec.pattern.format(**fields), spec.made_by.format(**fields))
+
+    @property
+    def episodes(self) -> TableFile:
+        return self.table("episodes")
+
+    @property
+    def lmt_metrics(self) -> TableFile:
+        return self.table("lmt_metrics")
+
+    def ort_log(self, action: str) -> TableFile:
+        return self.table("ort_log", action=action)
+
+    def nnrt_metrics(self, action: str) -> TableFile:
+        return self.table("nnrt_metrics", action=action)
+
+    def nnrt_loss(self, action: str) -> TableFile:
+        return self.table("nnrt_loss", action=action)
+
+    @property
+    def closed_loop(self) -> TableFile:
+        return self.table("closed_loop")
+
+    @property
+    def chosen_depths(self) -> TableFile:
+        return self.table("chosen_depths")
+
+    @property
+    def offline(self) -> TableFile:
+        return self.table("offline")
+
+    @property
+    def scenarios(self) -> TableFile:
+        return self.table("scenarios")
+
+    @property
+    def simulate_trace(self) -> TableFile:
+        return self.table("simulate_trace")
+
+    @property
+    def simulate_episodes(self) -> TableFile:
+        return self.table("simulate_episodes")
+
+    @property
+    def training_log(self) -> TableFile:
+        return self.table("training_log")
+
+    # Folders and files that are not tables.
+
+    @property
+    def models_dir(self) -> Path:
+        return self.root / "models"
+
+    @property
+    def evaluation_dir(self) -> Path:
+        return self.root / "evaluation"
+
+    @property
+    def simulate_dir(self) -> Path:
+        return self.root / "simulate"
+
+    @property
+    def report_dir(self) -> Path:
+        return self.root / "report"
+
+    @property
+    def agent_dir(self) -> Path:
+        """Where `train-agent` writes by default."""
+        return self.root / "agent"
+
+    def simulate_figure(self, name: str) -> Path:
+        """A plot of `simulate`: `trajectory`, `actions` or `states`."""
+        return self.simulate_dir / f"{name}.png"
+
+    def report_figure(self, name: str) -> Path:
+        """A figure of the report, beside its pages."""
+        return self.report_dir / f"{name}.png"
+
+    @property
+    def report_page(self) -> Path:
+        return self.report_dir / "index.html"
+
+    @property
+    def report_markdown(self) -> Path:
+        return self.report_dir / "report.md"
+
+    # Models.
+
+    def model(self, kind: str, action: str | None = None, depth: int | None = None) -> Path:
+        """The file of a fitted model (`action` and `depth` only for per-action kinds)."""
+        if not MODEL_KINDS[kind].per_action:
+            return self.models_dir / f"{kind}.json"
+        return self.models_dir / kind / str(action) / f"depth_{depth}.json"
+
+    def model_made_by(self, kind: str, action: str | None = None) -> str:
+        """The command that fits a model of `kind` for `action`."""
+        return MODEL_KINDS[kind].made_by.format(action=action)
+
+    def find_models(self) -> list[ModelRef]:
+        """Every fitted model file, by kind in registry order, then action and depth."""
+        return list(self._models())
+
+    def _models(self) -> Iterator[ModelRef]:
+        for kind in MODEL_KINDS.values():
+            if not kind.per_action:
+                path = self.model(kind.name)
+                if path.exists():
+                    yield ModelRef(kind.name, None, None, path)
+                continue
+            for action in ACTION_COLUMNS:
+                folder = self.models_dir / kind.name / action
+                depths = sorted(int(m.group(1)) for p in folder.glob("depth_*.json") if (m := _DEPTH_FILE.search(p.name)))
+                yield from (ModelRef(kind.name, action, d, self.model(kind.name, action, d)) for d in depths)
+
+    def model_log(self, kind: str, action: str) -> TableFile:
+        """The search log of a per-action kind (depth, validation_r2, chosen per fit)."""
+        log = MODEL_KINDS[kind].log
+        if log is None:
+            raise ValueError(f"model kind '{kind}' has no per-action search log")
+        return self.table(log, action=action)

@@ -1,0 +1,88 @@
+"""What every stage Config shares: option names, checks that name the option, field docstrings."""
+
+from __future__ import annotations
+
+import ast
+import inspect
+import math
+from collections.abc import Sequence
+from functools import cache
+
+from dockxai.errors import DockxaiError
+
+
+def flag(name: str) -> str:
+    """The command-line option of a Config field: `max_depth` -> `--max-depth`."""
+    return "--" + name.replace("_", "-")
+
+
+def at_least(name: str, value: float, low: float) -> None:
+    """DockxaiError unless `value` >= `low`."""
+    if value < low:
+        raise DockxaiError(f"{flag(name)} must be at least {low:g}, got {value:g}")
+
+
+def between(name: str, value: int, low: int, high: int, why: str = "") -> None:
+    """DockxaiError unless `low` <= `value` <= `high`; `why` explains the limit."""
+    if not low <= value <= high:
+        raise DockxaiError(f"{flag(name)} must be between {low} and {high}, got {value}{f' ({why})' if why else ''}")
+
+
+def one_of(name: str, value: str, choices: Sequence[str]) -> None:
+    """DockxaiError unless `value` is one of `choices`."""
+    if value not in choices:
+        raise DockxaiError(f"unknown {flag(name)} '{value}'; valid: {', '.join(choices)}")
+
+
+def check_phase(phase: str) -> None:
+    """DockxaiError unless `phase` names a learning phase."""
+    from dockxai.simulation.phases import start_region
+
+    try:
+        start_region(phase)
+    except ValueError as error:
+        raise DockxaiError(str(error)) from None
+
+
+def check_penalties(name: str, values: Sequence[float]) -> None:
+    """Non-empty, finite, non-negative penalty weights (a `--lambdas` list)."""
+    if len(values) == 0:
+        raise DockxaiError(f"{flag(name)} is empty; pass a comma list such as 1e-4,1e-3")
+    if not all(math.isfinite(value) and value >= 0 for value in values):
+        raise DockxaiError(f"{flag(name)} must be finite numbers >= 0, got {','.join(map(str, values))}")
+
+
+def parse_numbers(name: str, text: str, example: str) -> tuple[float, ...]:
+    """A comma list of numbers such as `example`; DockxaiError naming the option otherwise."""
+    parts = [part.strip() for part in text.split(",") if part.strip()]
+    try:
+        return tuple(float(part) for part in parts)
+    except ValueError:
+        raise DockxaiError(f"{flag(name)} '{text}' is not a comma list of numbers; pass e.g. {example}") from None
+
+
+def parse_names(text: str) -> tuple[str, ...]:
+    """A comma list of names, blanks dropped."""
+    return tuple(part.strip() for part in text.split(",") if part.strip())
+
+
+def number_list(values: Sequence[float]) -> str:
+    """Numbers as a short comma list: (1e-05, 0.0001) -> '1e-5,1e-4'."""
+    import numpy as np
+
+    return ",".join(np.format_float_scientific(v, trim="-", exp_digits=1) if 0 < abs(v) < 1e-2 else f"{v:g}"
+                    for v in values)
+
+
+@cache
+def field_docs(config: type) -> dict[str, str]:
+    """The docstring written under each field of a dataclass, by field name."""
+    tree = ast.parse(inspect.getsource(config))
+    body = tree.body[0].body
+    docs = {}
+    for statement, following in zip(body, body[1:]):
+        if (isinstance(statement, ast.AnnAssign) and isinstance(statement.target, ast.Name)
+                and isinstance(following, ast.Expr) and isinstance(following.value, ast.Constant)
+                and isinstance(following.value.value, str)):
+            docs[statement.target.id] = " ".join(following.value.value.split())
+    return docs

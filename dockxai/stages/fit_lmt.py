@@ -1,0 +1,134 @@
+"""`dockxai fit-lmt`: grow one Linear Model Tree for all five actions on the training episodes.
+
+Reads the episodes table, fits on the train split (z-normalization inside the model), writes the
+model to `models/lmt.json` and its validation and test metrics to `metrics/lmt.parquet`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from dockxai import ACTION_COLUMNS, STATE_COLUMNS
+from dockxai.dataset import split_arrays
+from dockxai.errors import DockxaiError
+from dockxai.layout import DataDir
+from dockxai.progress import progress_bar
+from dockxai.stages._config import at_least
+from dockxai.stages._output import Output, ResultTable
+from dockxai.storage import provenance
+
+EVALUATION_SPLITS = ("validation", "test")
+
+
+@dataclass(frozen=True)
+class Config:
+    """How the LMT is grown; None keeps `LinearModelTreeRegressor`'s own default."""
+
+    max_leaves: int = 681
+    """Leaves to grow (the thesis' tree has 681)."""
+    min_samples_leaf: int = 50
+    """Fewest training samples in a leaf."""
+    n_thresholds: int | None = None
+    """Random candidate thresholds per feature per node; 0 tries every bin edge (default: LinearModelTreeRegressor's)."""
+    max_bins: int = 255
+    """Quantile bins per state."""
+    max_depth: int = 0
+    """Deepest allowed leaf; 0 for no limit."""
+    ridge: float | None = None
+    """Ridge penalty per sample on each slope, in z units (default: LinearModelTreeRegressor's)."""
+    seed: int = 0
+    """Seed of the random threshold subsets."""
+
+    def __post_init__(self) -> None:
+        for name, low in (("max_leaves", 1), ("min_samples_leaf", 1), ("max_bins", 2), ("max_depth", 0)):
+            at_least(name, getattr(self, name), low)
+        if self.n_thresholds is not None:
+            at_least("n_thresholds", self.n_thresholds, 0)
+        if self.ridge is not None and not (math.isfinite(self.ridge) and self.ridge >= 0):
+            raise DockxaiError(f"--ridge must be a finite number >= 0, got {self.ridge}")
+
+    def estimator_params(self) -> dict[str, object]:
+        """Keyword arguments of `LinearModelTreeRegressor` (the estimator's defaults where None)."""
+        params: dict[str, object] = {"max_leaves": self.max_leaves, "min_samples_leaf": self.min_samples_leaf,
+                                     "max_bins": self.max_bins, "max_depth": self.max_depth or None}
+        if self.n_thresholds is not None:
+            params["n_thresholds"] = self.n_thresholds or None  # 0: every bin edge
+        if self.ridge is not None:
+            params["ridge"] = self.ridge
+        return params
+
+
+@dataclass(frozen=True)
+class Summary:
+    """What `run` wrote and how well the tree fits."""
+
+    model_path: Path
+    metrics_path: Path
+    n_leaves: int
+    max_depth: int
+    fit_seconds: float
+    metrics: pd.DataFrame
+    """The rows written to metrics_path."""
+
+    def output(self) -> Output:
+        rows = tuple((row.split, row.action, f"{row.mae:.4f}", f"{row.mse:.4f}", f"{row.r2:.4f}")
+                     for row in self.metrics.itertuples(index=False))
+        title = f"{self.model_path}: {self.n_leaves} leaves, depth {self.max_depth}, fitted in {self.fit_seconds:.1f} s"
+        return [ResultTable(title, ("split", "action", "mae", "mse", "r2"), rows, labels=2)]
+
+
+def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
+    """Fit the LMT on the train split and write the model and its metrics into `data`."""
+    from dockxai.trees.export import save_model
+    from dockxai.trees.lmt import LinearModelTreeRegressor
+
+    model = LinearModelTreeRegressor(**config.estimator_params(), standardize=True, random_state=config.seed)
+    episodes = data.episodes.read()
+    X_train, Y_train = _frames(*split_arrays(episodes, "train"))
+    evaluation = {split: _frames(*split_arrays(episodes, split)) for split in EVALUATION_SPLITS}
+
+    start = time.perf_counter()
+    with progress_bar(quiet=quiet) as progress:
+        task = progress.add_task("growing LMT", total=config.max_leaves, status="leaves")
+        try:
+            model.fit(X_train, Y_train, progress=lambda n_leaves: progress.update(task, completed=n_leaves))
+        except ValueError as error:
+            raise DockxaiError(f"fit-lmt: {error}; fix the option or the dataset and rerun") from None
+        progress.update(task, completed=model.tree_.n_leaves, total=model.tree_.n_leaves)
+    fit_seconds = time.perf_counter() - start
+
+    settings = model.get_params()
+    parameters = {name: settings[name] for name in ("max_leaves", "min_samples_leaf", "n_thresholds", "max_bins",
+                                                     "max_depth", "ridge")}
+    record = provenance("fit-lmt", parameters=parameters, seed=config.seed, inputs=[data.episodes.path])
+    model_path = data.model("lmt")
+    data.create(model_path.parent)
+    save_model(model, model_path, provenance=record)
+    metrics = pd.concat(
+        [_metrics(Y, model.predict(X), split) for split, (X, Y) in evaluation.items()], ignore_index=True
+    ).assign(model="lmt", n_leaves=model.tree_.n_leaves, max_depth=model.tree_.max_depth, fit_seconds=fit_seconds)
+    metrics = metrics[list(data.lmt_metrics.spec.schema)]
+    metrics_path = data.lmt_metrics.write(metrics, record)
+    return Summary(model_path, metrics_path, model.tree_.n_leaves, model.tree_.max_depth, fit_seconds, metrics)
+
+
+def _frames(X: np.ndarray, Y: np.ndarray) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Named frames, so the model records the state and action names it was fitted on."""
+    return pd.DataFrame(X, columns=list(STATE_COLUMNS)), pd.DataFrame(Y, columns=list(ACTION_COLUMNS))
+
+
+def _metrics(Y: pd.DataFrame, prediction: np.ndarray, split: str) -> pd.DataFrame:
+    """MAE, MSE and R^2 per action, and pooled over all actions ("all", see `regression_scores`)."""
+    from dockxai.evaluation.metrics import regression_scores
+
+    truth = Y.to_numpy()
+    rows = [{"action": action, "split": split, **regression_scores(truth[:, k], prediction[:, k])}
+            for k, action in enumerate(Y.columns)]
+    rows.append({"action": "all", "split": split, **regression_scores(truth, prediction)})
+    return pd.DataFrame(rows)

@@ -1,0 +1,45 @@
+"""`dockxai report`: tables and figures of the whole study, from the stage outputs only.
+
+Writes `report/index.html` and `report/report.md` with PNG figures beside them in the data
+directory (see `dockxai.report.build`). Nothing is refitted: every number comes from a file a
+stage wrote, and a section whose inputs are missing says which command makes them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from dockxai.layout import DataDir
+from dockxai.stages._output import Output
+
+
+@dataclass(frozen=True)
+class Config:
+    """The report has no options: it shows whatever the data directory holds."""
+
+
+@dataclass(frozen=True)
+class Summary:
+    """Where the report was written."""
+
+    page: Path
+    markdown: Path
+
+    def output(self) -> Output:
+        return [f"report written to {self.page} and {self.markdown}"]
+
+
+def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
+    """Build the report from the files in `data` and write its HTML and Markdown pages atomically."""
+    from dockxai.report.build import build_document
+    from dockxai.report.document import to_html, to_markdown
+    from dockxai.storage import atomic_path
+
+    data.create(data.report_dir)
+    document = build_document(data)
+    with atomic_path(data.report_markdown) as temporary:
+        temporary.write_text(to_markdown(document))
+    with atomic_path(data.report_page) as temporary:
+        temporary.write_text(to_html(document))
+    return Summary(data.report_page, data.report_markdown)

@@ -1,0 +1,275 @@
+"""`dockxai simulate`: run the agent, or trees in its place, from one pose (trace and plots) or
+over many random starts (rates).
+
+`--replace f3=ort:8` drives action f3 by the depth-8 ORT, `all=ort:best` every action by the
+depth `evaluate` chose (or the best validation R^2), `all=lmt` every action by the LMT.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pandas as pd
+
+from dockxai import ACTION_COLUMNS, POSE_COLUMNS, STATE_COLUMNS
+from dockxai.errors import DockxaiError
+from dockxai.layout import MODEL_KINDS, DataDir
+from dockxai.progress import progress_bar
+from dockxai.stages._config import at_least, check_phase
+from dockxai.stages._output import Output, ResultTable, rate, seconds
+from dockxai.storage import provenance
+
+if TYPE_CHECKING:
+    from dockxai.evaluation.models import Configuration, ModelLibrary
+    from dockxai.simulation.harbour import Harbour
+    from dockxai.simulation.rollout import Rollout
+
+PHYSICAL_COLUMNS = ("f1_kN", "f2_kN", "f3_kN", "a1_rad", "a2_rad")
+FIGURES = ("trajectory", "actions", "states")
+"""The plots of a one-pose run, `data.simulate_figure(name)`."""
+
+
+@dataclass(frozen=True)
+class Config:
+    """One episode from a pose, or many from random starts, driven by the agent or trees."""
+
+    agent: Path | None = None
+    """Agent file (default: the shipped agent)."""
+    pose: tuple[float, ...] | None = None
+    """Start state x,y,psi,u,v,r (default: thesis Table 4.1)."""
+    seconds: int = 1000
+    """Episode length (s)."""
+    episodes: int | None = None
+    """Run this many random starts instead of one pose."""
+    phase: str = "LP4"
+    """Learning phase whose starts --episodes draws."""
+    replace: str = ""
+    """Trees that drive actions instead of the agent: f3=ort:8, all=ort:best, all=lmt, f1=nnrt:2."""
+    seed: int = 0
+    """Seed of the random starts."""
+
+    def __post_init__(self) -> None:
+        at_least("seconds", self.seconds, 1)
+        if self.episodes is not None:
+            at_least("episodes", self.episodes, 1)
+            check_phase(self.phase)
+        if self.pose is not None:
+            check_pose(self.pose)
+
+
+def parse_pose(text: str) -> tuple[float, ...]:
+    """'x,y,psi,u,v,r' -> six numbers; DockxaiError naming --pose otherwise."""
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 6:
+        raise DockxaiError(f"--pose needs 6 comma-separated numbers x,y,psi,u,v,r, got '{text}'")
+    return values
+
+
+def check_pose(pose: tuple[float, ...], harbour: Harbour | None = None) -> np.ndarray:
+    """A start state x, y, psi, u, v, r: finite, in the water, hull clear of land."""
+    from dockxai.simulation.harbour import Harbour
+
+    state = np.asarray(pose, dtype=float)
+    if state.shape != (6,) or not np.all(np.isfinite(state)):
+        raise DockxaiError("--pose needs six finite numbers x,y,psi,u,v,r (m, m, rad, m/s, m/s, rad/s)")
+    harbour = harbour or Harbour()
+    if not harbour.contains(state[None, :2])[0]:
+        raise DockxaiError(f"pose ({state[0]:g}, {state[1]:g}) lies outside the water; pick a point inside the harbour")
+    if harbour.on_land(state[None, :3])[0]:
+        raise DockxaiError("the hull touches land at that pose; move it further from the shore")
+    return state
+
+
+@dataclass(frozen=True)
+class EpisodeSummary:
+    """What `simulate` from one pose reports."""
+
+    collided: bool
+    docked: bool
+    time_to_dock: float
+    least_d_obs: float
+    trace_path: Path
+
+    def output(self) -> Output:
+        rows = (("collided", str(self.collided)), ("docked", str(self.docked)),
+                ("time to dock (s)", seconds(self.time_to_dock)), ("least d_obs (m)", f"{self.least_d_obs:.2f}"),
+                ("written", str(self.trace_path.parent)))
+        return [ResultTable("simulate", ("quantity", "value"), rows)]
+
+
+@dataclass(frozen=True)
+class EpisodesSummary:
+    """What `simulate --episodes N` reports: rates with 95 % Wilson intervals."""
+
+    episodes: int
+    phase: str
+    seconds: int
+    collided: dict[str, float]
+    docked: dict[str, float]
+    mean_time_to_dock: float
+    path: Path
+
+    def output(self) -> Output:
+        rows = (("episodes", f"{self.episodes} ({self.phase}, {self.seconds} s)"),
+                ("collided (95 % Wilson)", rate(self.collided["rate"], self.collided["low"], self.collided["high"])),
+                ("docked (95 % Wilson)", rate(self.docked["rate"], self.docked["low"], self.docked["high"])),
+                ("mean time to dock (s)", seconds(self.mean_time_to_dock)), ("written", str(self.path)))
+        return [ResultTable("simulate", ("quantity", "value"), rows)]
+
+
+def run(config: Config, data: DataDir, *, quiet: bool = False) -> EpisodeSummary | EpisodesSummary:
+    """Build the controller (agent, or trees replacing some of its actions) and sail."""
+    from dockxai.agent.policy import load_policy, use_one_thread
+    from dockxai.evaluation.models import GroupedController, ModelLibrary
+
+    agent = load_policy(config.agent)
+    use_one_thread()
+    controller, label = agent.policy.act, "agent"
+    if config.replace:
+        configuration = parse_replacement(config.replace, ModelLibrary(data), lambda kind, action: best_depth(data, kind, action))
+        vessels = config.episodes if config.episodes is not None else 1
+        controller, label = GroupedController(agent.policy.act, [configuration], vessels), configuration.name
+    inputs = [agent.path] if agent.path else []
+    if config.episodes is not None:
+        return _many(config, data, controller, label, inputs, quiet)
+    return _one(config, data, controller, label, inputs, quiet)
+
+
+def _one(config: Config, data: DataDir, controller: Any, label: str, inputs: list[Path], quiet: bool) -> EpisodeSummary:
+    """One episode from the pose; writes the trace and the three plots."""
+    from dockxai import figures
+    from dockxai.simulation.harbour import BERTH
+    from dockxai.simulation.phases import TABLE_4_1_POSE
+    from dockxai.simulation.rollout import rollout
+
+    pose = config.pose if config.pose is not None else TABLE_4_1_POSE
+    state = check_pose(pose)
+    berth = np.array(BERTH)
+    with progress_bar(quiet=quiet) as bar:
+        task = bar.add_task("simulating", total=config.seconds, status=label)
+        result = rollout(controller, state[None, :3], state[None, 3:], berth, config.seconds,
+                         on_step=lambda k: bar.update(task, completed=k))
+    frame = trace_frame(result)
+    record = provenance("simulate", parameters={"pose": list(pose), "seconds": config.seconds, "controller": label},
+                        seed=config.seed, inputs=inputs)
+    trace_path = data.simulate_trace.write(frame, record)
+    times = frame["t"].to_numpy()
+    drawn = {
+        "trajectory": figures.trajectory_figure({label: frame[list(POSE_COLUMNS)].to_numpy()}, berth,
+                                                title=f"Trajectory ({label})"),
+        "actions": figures.actions_figure(times[:-1], {label: frame[list(PHYSICAL_COLUMNS)].to_numpy()[:-1]},
+                                          title=f"Actions ({label})"),
+        "states": figures.states_figure(times, {label: frame[list(STATE_COLUMNS)].to_numpy()}, title=f"States ({label})"),
+    }
+    for name in FIGURES:
+        figures.save_figure(drawn[name], data.simulate_figure(name))
+    return EpisodeSummary(bool(result.collided[0]), bool(result.docked[0]), float(result.time_to_dock[0]),
+                          float(result.least_d_obs[0]), trace_path)
+
+
+def _many(config: Config, data: DataDir, controller: Any, label: str, inputs: list[Path], quiet: bool) -> EpisodesSummary:
+    """`config.episodes` random starts of the phase, batched; writes one row per episode."""
+    from dockxai.evaluation.metrics import rate_summary
+    from dockxai.simulation.phases import start_region
+    from dockxai.simulation.rollout import rollout
+
+    eta, nu, target = start_region(config.phase).sample(np.random.default_rng(config.seed), config.episodes)
+    with progress_bar(quiet=quiet) as bar:
+        task = bar.add_task(f"{config.episodes} episodes", total=config.seconds, status=label)
+        result = rollout(controller, eta, nu, target, config.seconds, record=False,
+                         on_step=lambda k: bar.update(task, completed=k))
+    record = provenance("simulate", parameters={"episodes": config.episodes, "phase": config.phase,
+                                                "seconds": config.seconds, "controller": label},
+                        seed=config.seed, inputs=inputs)
+    path = data.simulate_episodes.write(episode_table(eta, nu, result), record)
+    mean_time = float(np.nanmean(result.time_to_dock)) if result.docked.any() else float("nan")
+    return EpisodesSummary(config.episodes, config.phase, config.seconds, rate_summary(result.collided),
+                           rate_summary(result.docked), mean_time, path)
+
+
+def trace_frame(result: Rollout, vessel: int = 0) -> pd.DataFrame:
+    """One vessel's episode as a table: t, pose, states, actions (normalized and physical), reward."""
+    from dockxai.simulation.vessel import physical_actions
+
+    alive = result.alive[:, vessel]
+    last = int(np.flatnonzero(alive)[-1]) + (1 if result.collided[vessel] else 0)
+    last = min(last, len(result.actions))
+    frame = pd.DataFrame({"t": np.arange(last + 1, dtype=np.int64)})
+    for j, name in enumerate(POSE_COLUMNS):
+        frame[name] = result.poses[: last + 1, vessel, j]
+    for j, name in enumerate(STATE_COLUMNS):
+        frame[name] = result.states[: last + 1, vessel, j]
+    actions = np.vstack([result.actions[:last, vessel], np.full((1, 5), np.nan)])  # no action in the last state
+    for j, name in enumerate(ACTION_COLUMNS):
+        frame[name] = actions[:, j]
+    physical = physical_actions(np.nan_to_num(actions))
+    physical[-1] = np.nan
+    for j, name in enumerate(PHYSICAL_COLUMNS):
+        frame[name] = physical[:, j]
+    frame["reward"] = np.r_[np.nan, result.rewards[:last, vessel]]
+    return frame
+
+
+def episode_table(eta: np.ndarray, nu: np.ndarray, result: Rollout) -> pd.DataFrame:
+    """One row per episode: start state, outcome, time to dock (s), least d_obs (m)."""
+    return pd.DataFrame({
+        "episode": np.arange(len(eta), dtype=np.int64),
+        "x0": eta[:, 0], "y0": eta[:, 1], "psi0": eta[:, 2], "u0": nu[:, 0],
+        "collided": result.collided, "docked": result.docked,
+        "time_to_dock": result.time_to_dock, "least_d_obs": result.least_d_obs,
+    })
+
+
+def parse_replacement(text: str, library: ModelLibrary, best_depths: Any) -> Configuration:
+    """'f3=ort:8', 'all=ort:best', 'all=lmt', 'f1=nnrt:2,f2=lmt' -> a Configuration.
+
+    `best_depths(kind, action)` answers the depth that `best` stands for.
+    """
+    from dockxai.evaluation.models import Configuration
+
+    models = {}
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        match = re.fullmatch(r"(\w+)=([\w-]+)(?::(\w+))?", part)
+        if not match:
+            raise DockxaiError(f"--replace '{part}' is not ACTION=KIND[:DEPTH], e.g. f3=ort:8, all=ort:best, all=lmt")
+        target, kind, depth_text = match.groups()
+        actions = ACTION_COLUMNS if target == "all" else (target,)
+        if target != "all" and target not in ACTION_COLUMNS:
+            raise DockxaiError(f"unknown action '{target}' in --replace; valid: {', '.join(ACTION_COLUMNS)}, all")
+        if kind not in MODEL_KINDS:
+            raise DockxaiError(f"unknown model kind '{kind}' in --replace; valid kinds: {', '.join(MODEL_KINDS)}")
+        for action in actions:
+            depth = None
+            if MODEL_KINDS[kind].per_action:
+                if depth_text is None:
+                    raise DockxaiError(f"--replace {part}: {kind} needs a depth, e.g. {target}={kind}:3 or {target}={kind}:best")
+                if depth_text == "best":
+                    depth = best_depths(kind, action)
+                elif depth_text.isdigit():
+                    depth = int(depth_text)
+                else:
+                    raise DockxaiError(f"--replace {part}: depth must be a number or 'best'")
+            models[action] = library.get(kind, action, depth)
+    return Configuration(text, models)
+
+
+def best_depth(data: DataDir, kind: str, action: str) -> int:
+    """The depth `best` stands for: evaluate's chosen ORT depth when there is one, else the fitted
+    depth with the best validation R^2 in the learner's search log."""
+    if kind == "ort" and data.chosen_depths.exists():
+        chosen = data.chosen_depths.read()
+        if action in set(chosen["action"]):
+            return int(chosen.loc[chosen["action"] == action, "depth"].iloc[0])
+    log = data.model_log(kind, action)
+    if not log.exists():
+        raise DockxaiError(f"no {kind.upper()} search log for {action} at {log.path}; run `{log.made_by}`")
+    table = log.read()
+    table = table[table["chosen"]]
+    return int(table.sort_values(["validation_r2", "depth"], ascending=[False, True])["depth"].iloc[0])

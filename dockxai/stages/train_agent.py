@@ -1,0 +1,77 @@
+"""`dockxai train-agent`: train the PPO docking agent through learning phases LP1 -> LP4.
+
+A thin stage over `dockxai.agent.train.train`: it scales the phases' step budgets, picks the
+phases to run and writes a weights-only agent file with its training log (`agent/` by default).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from dockxai.errors import DockxaiError
+from dockxai.layout import DataDir
+from dockxai.simulation.phases import PHASES
+from dockxai.stages._config import at_least, one_of
+from dockxai.stages._output import Output
+
+ACTIVATIONS = ("relu", "tanh")
+
+
+@dataclass(frozen=True)
+class Config:
+    """Which phases to train and how big the run is; None keeps `TrainConfig`'s own default."""
+
+    out: Path | None = None
+    """Folder for checkpoint, log and agent.pt (default: DATA_DIR/agent)."""
+    phases: tuple[str, ...] = tuple(PHASES)
+    """Learning phases to run, in order."""
+    activation: str = "relu"
+    """Hidden activation: relu (thesis) or tanh (original code)."""
+    steps_scale: float = 1.0
+    """Multiply every phase's step budget (tests use tiny values)."""
+    vessels: int | None = None
+    """Vessels simulated in parallel (default: TrainConfig's n_vessels)."""
+    threads: int | None = None
+    """torch threads (default: TrainConfig's torch_threads)."""
+    seed: int = 0
+    """Seed of the environments and of PPO."""
+
+    def __post_init__(self) -> None:
+        if not self.steps_scale > 0:
+            raise DockxaiError(f"--steps-scale must be positive, got {self.steps_scale}")
+        one_of("activation", self.activation, ACTIVATIONS)
+        for name in ("vessels", "threads"):
+            if getattr(self, name) is not None:
+                at_least(name, getattr(self, name), 1)
+        if not self.phases:
+            raise DockxaiError(f"--phases is empty; pass a comma list of {', '.join(PHASES)}")
+
+
+@dataclass(frozen=True)
+class Summary:
+    """Where the agent file was written."""
+
+    path: Path
+
+    def output(self) -> Output:
+        return [f"agent written to {self.path}"]
+
+
+def run(config: Config, data: DataDir, *, resume: bool = False, quiet: bool = False) -> Summary:
+    """Train (or, with `resume`, continue from the folder's checkpoint) and export the agent."""
+    from dataclasses import replace
+
+    from dockxai.agent.train import DEFAULT_PLAN, TrainConfig, train
+
+    plan = tuple(replace(p, steps=max(1, int(p.steps * config.steps_scale))) for p in DEFAULT_PLAN)
+    sizes = {"n_vessels": config.vessels, "torch_threads": config.threads}
+    train_config = TrainConfig(plan=plan, activation=config.activation, seed=config.seed,
+                               **{name: value for name, value in sizes.items() if value is not None})
+    train_config = replace(train_config, chunk_steps=max(train_config.n_vessels,
+                                                         int(TrainConfig.chunk_steps * min(1.0, config.steps_scale))))
+    out = config.out or data.agent_dir
+    if config.out is None:
+        data.create(out)
+    path = train(train_config, out, resume=resume, quiet=quiet, phases=tuple(p.upper() for p in config.phases))
+    return Summary(path)
