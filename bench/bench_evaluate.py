@@ -14,7 +14,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).parent))
 
@@ -56,9 +55,9 @@ def random_tree(depth: int, X: np.ndarray, rng: np.random.Generator) -> TreeArra
 
 
 def stand_in_configurations() -> list[Configuration]:
-    episodes_file = DATA / "episodes.parquet"
-    if episodes_file.exists():
-        frame = pd.read_parquet(episodes_file)
+    episodes = DataDir(DATA).episodes
+    if episodes.exists():
+        frame = episodes.read()
         X, Y = frame[list(STATE_COLUMNS)].to_numpy(), frame[list(ACTION_COLUMNS)].to_numpy()
     else:
         X, Y = docking_like(50_000, seed=0)
