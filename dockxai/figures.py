@@ -1,4 +1,4 @@
-"""Figures shared by `simulate`, `evaluate` and `report`: matplotlib (Agg), units on every axis."""
+"""Figures drawn by the `simulate` and `report` stages: matplotlib (Agg), units on every axis."""
 
 from __future__ import annotations
 

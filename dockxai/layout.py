@@ -92,7 +92,8 @@ MODEL_KINDS: dict[str, ModelKind] = {}
 
 
 def register_model_kind(kind: ModelKind) -> ModelKind:
-    """Add a model kind (a new learner stage calls this at import of the layout's users)."""
+    """Add a model kind. dockxai's own kinds are registered right below, in this module, so that
+    every reader of a data directory (evaluate, simulate --replace, report) knows them."""
     if kind.name in MODEL_KINDS and MODEL_KINDS[kind.name] != kind:
         raise ValueError(f"model kind '{kind.name}' is already registered differently")
     MODEL_KINDS[kind.name] = kind

@@ -7,6 +7,7 @@ import inspect
 import math
 from collections.abc import Sequence
 from functools import cache
+from pathlib import Path
 
 from dockxai.errors import DockxaiError
 
@@ -42,6 +43,12 @@ def check_phase(phase: str) -> None:
         start_region(phase)
     except ValueError as error:
         raise DockxaiError(str(error)) from None
+
+
+def check_agent(path: Path | None) -> None:
+    """DockxaiError unless `path` (an `--agent` value) is None (the shipped agent) or an existing file."""
+    if path is not None and not Path(path).is_file():
+        raise DockxaiError(f"agent file {path} not found; pass --agent PATH or train one with `dockxai train-agent`")
 
 
 def check_penalties(name: str, values: Sequence[float]) -> None:

@@ -19,7 +19,7 @@ from dockxai.dataset import SPLITS, assign_splits, episodes_frame, summary_table
 from dockxai.errors import DockxaiError
 from dockxai.layout import DataDir
 from dockxai.progress import progress_bar
-from dockxai.stages._config import at_least, check_phase
+from dockxai.stages._config import at_least, check_agent, check_phase
 from dockxai.stages._output import Output, ResultTable
 from dockxai.storage import provenance
 
@@ -42,6 +42,7 @@ class Config:
     """Agent file (default: the shipped agent)."""
 
     def __post_init__(self) -> None:
+        check_agent(self.agent)
         at_least("episodes", self.episodes, 1)
         at_least("seconds", self.seconds, 1)
         check_phase(self.phase)

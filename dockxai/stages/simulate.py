@@ -19,7 +19,7 @@ from dockxai import ACTION_COLUMNS, POSE_COLUMNS, STATE_COLUMNS
 from dockxai.errors import DockxaiError
 from dockxai.layout import MODEL_KINDS, DataDir
 from dockxai.progress import progress_bar
-from dockxai.stages._config import at_least, check_phase
+from dockxai.stages._config import at_least, check_agent, check_phase
 from dockxai.stages._output import Output, ResultTable, rate, seconds
 from dockxai.storage import provenance
 
@@ -53,6 +53,7 @@ class Config:
     """Seed of the random starts."""
 
     def __post_init__(self) -> None:
+        check_agent(self.agent)
         at_least("seconds", self.seconds, 1)
         if self.episodes is not None:
             at_least("episodes", self.episodes, 1)
