@@ -8,6 +8,7 @@ depth `evaluate` chose (or the best validation R^2), `all=lmt` every action by t
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -228,7 +229,7 @@ def episode_table(eta: np.ndarray, nu: np.ndarray, result: Rollout) -> pd.DataFr
     })
 
 
-def parse_replacement(text: str, library: ModelLibrary, best_depths: Any) -> Configuration:
+def parse_replacement(text: str, library: ModelLibrary, best_depths: Callable[[str, str], int]) -> Configuration:
     """'f3=ort:8', 'all=ort:best', 'all=lmt', 'f1=nnrt:2,f2=lmt' -> a Configuration.
 
     `best_depths(kind, action)` answers the depth that `best` stands for.
