@@ -18,7 +18,7 @@ def one_at_a_time(agent, episodes: int, seconds: int) -> float:
     eta, nu, _ = start_region("LP4").sample(np.random.default_rng(0), episodes)
     start = time.perf_counter()
     for i in range(episodes):
-        env = DockingEnv(max_steps=seconds)
+        env = DockingEnv(max_episode_steps=seconds)
         observation, _ = env.reset(options={"state": np.r_[eta[i], nu[i]]})
         for _ in range(seconds):
             action = agent.policy.act(observation[None].astype(float))[0]

@@ -1,6 +1,13 @@
-"""dockxai: explain a deep-RL ship-docking agent with interpretable regression trees."""
+"""dockxai: explain a deep-RL ship-docking agent with interpretable regression trees.
+
+Importing the package registers the gymnasium environment `ENV_ID` ("dockxai/Docking-v0"):
+`gymnasium.make(ENV_ID)` gives one vessel, `gymnasium.make_vec(ENV_ID, num_envs=N)` many on one
+batched core. Registration imports only gymnasium; the simulator loads on the first `make`.
+"""
 
 from importlib.metadata import PackageNotFoundError, version
+
+import gymnasium
 
 try:
     __version__ = version("dockxai")
@@ -15,3 +22,17 @@ ACTION_COLUMNS = ("f1", "f2", "f3", "a1", "a2")
 
 POSE_COLUMNS = ("x", "y", "psi")
 """Pose in the harbour frame: x north (m), y east (m), psi heading from north towards east (rad)."""
+
+ENV_ID = "dockxai/Docking-v0"
+"""Gymnasium id of the docking environment (`dockxai.simulation.env.DockingEnv`)."""
+
+EPISODE_STEPS = 1000
+"""Steps (s) after which a registered environment's episode is truncated."""
+
+if ENV_ID not in gymnasium.registry:
+    gymnasium.register(
+        id=ENV_ID,
+        entry_point="dockxai.simulation.env:DockingEnv",
+        vector_entry_point="dockxai.simulation.env:DockingVectorEnv",
+        max_episode_steps=EPISODE_STEPS,
+    )

@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 from dataclasses import replace
+
 import numpy as np
 import pandas as pd
 import pytest
 import torch
+from scipy.stats import binomtest
 
 from dockxai.agent import train as training
 from dockxai.agent.policy import DockingPolicy, PolicyArchitecture, load_policy, save_policy
-from dockxai.agent.train import PhasePlan, TrainConfig, build_model, exported_policy
+from dockxai.agent.train import TRAINING_LOG_COLUMNS, Curriculum, PhasePlan, Progress, TrainConfig, build_model, exported_policy
 from dockxai.errors import DockxaiError
 from dockxai.simulation.phases import start_region
 
@@ -21,30 +23,157 @@ TINY = TrainConfig(
 )
 
 
-@pytest.mark.parametrize("activation", ["relu", "tanh"])
-def test_exported_policy_equals_sb3_deterministic_actions(activation):
-    config = replace(TINY, activation=activation, hidden=(400, 400))
+def random_states(n: int, seed: int = 3) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return np.c_[rng.normal(0, 200, (n, 2)), np.zeros(n), rng.normal(0, 0.3, (n, 3)),
+                 np.abs(rng.normal(50, 30, n)), rng.uniform(-3, 3, (n, 2))].astype(np.float32)
+
+
+@pytest.mark.parametrize(("activation", "distribution", "hidden"), [
+    ("relu", "clipped", (400, 400)), ("tanh", "clipped", (400, 400)),
+    ("relu", "squashed", (64, 64)), ("relu", "gsde", (64, 64)),
+])
+def test_exported_policy_equals_sb3_deterministic_actions(activation, distribution, hidden):
+    config = replace(TINY, activation=activation, hidden=hidden, distribution=distribution)
     model = build_model(config, start_region("LP4"), 40)
     model.learn(256)  # move the normalization statistics and weights away from their start
     venv = model.get_env()
-    rng = np.random.default_rng(3)
-    observations = np.c_[rng.normal(0, 200, (100, 2)), np.zeros(100), rng.normal(0, 0.3, (100, 3)),
-                         np.abs(rng.normal(50, 30, 100)), rng.uniform(-3, 3, (100, 2))].astype(np.float32)
+    observations = random_states(100)
     expected, _ = model.predict(venv.normalize_obs(observations), deterministic=True)
     actual = exported_policy(model, config).act(observations)
     np.testing.assert_allclose(actual, expected, atol=1e-5)
     assert np.abs(actual).max() <= 1.0
 
 
-def test_training_runs_saves_and_exports(tmp_path):
-    path = training.train(TINY, tmp_path, quiet=True)
+@pytest.mark.parametrize("distribution", ["clipped", "squashed"])
+def test_squashed_actions_stay_in_the_box_and_clipped_ones_do_not(distribution):
+    config = replace(TINY, distribution=distribution, log_std_init=0.0)
+    model = build_model(config, start_region("LP4"), 40)
+    model.learn(256)
+    trained_on = model.rollout_buffer.actions  # what PPO's ratio and log-likelihood are computed for
+    if distribution == "squashed":
+        assert np.abs(trained_on).max() <= 1.0
+    else:
+        assert (np.abs(trained_on) > 1.0).mean() > 0.05
+
+
+def test_training_runs_saves_and_exports(tmp_path, capsys):
+    path = training.train(TINY, tmp_path, quiet=False)
+    bars = capsys.readouterr().err
+    lines = [line for line in bars.splitlines() if line.strip()]
+    assert [line.split()[0] for line in lines] == ["LP2", "LP4"]  # one bar per phase
+    assert all("steps/s" in line and "det docked" in line and "…" not in line for line in lines)
     agent = load_policy(path)
     assert agent.metadata["total_steps"] >= 1024
     log = pd.read_parquet(tmp_path / "training_log.parquet")
+    assert list(log.columns) == list(TRAINING_LOG_COLUMNS) and len(log) == 4  # one row per evaluation
     assert list(log["phase"].unique()) == ["LP2", "LP4"]
-    assert {"eval_docked", "eval_collided", "train_return"} <= set(log.columns)
+    assert (log["eval_episodes"] == 4).all() and log["val_docked"].isna().all()
+    for rate in ("eval_docked", "eval_collided"):
+        assert ((log[f"{rate}_low"] <= log[rate]) & (log[rate] <= log[f"{rate}_high"])).all()
+    assert (log["steps_per_second"] > 0).all() and log["total_steps"].is_monotonic_increasing
     actions = agent.policy.act(np.zeros((3, 9)))
     assert actions.shape == (3, 5) and np.all(np.abs(actions) <= 1)
+    training.train(TINY, tmp_path / "quiet", quiet=True)
+    assert capsys.readouterr().err == ""
+
+
+def test_same_seed_same_agent(tmp_path):
+    config = replace(TINY, plan=(PhasePlan("LP2", 1024, 40), PhasePlan("LP4", 1024, 40)), chunk_steps=512)
+    weights = []
+    for run, seed in (("a", 0), ("b", 0), ("c", 1)):
+        agent = load_policy(training.train(replace(config, seed=seed), tmp_path / run, quiet=True))
+        weights.append(agent.policy.state_dict())
+    first, again, other = weights
+    assert all(torch.equal(first[name], again[name]) for name in first)
+    assert not all(torch.equal(first[name], other[name]) for name in first)
+    logs = [pd.read_parquet(tmp_path / run / "training_log.parquet") for run in "ab"]
+    timing = ["wall_seconds", "steps_per_second"]
+    pd.testing.assert_frame_equal(logs[0].drop(columns=timing), logs[1].drop(columns=timing))
+    assert not torch.are_deterministic_algorithms_enabled()  # the run restores torch's setting
+
+
+def test_noise_ceiling_falls_linearly_over_the_full_region():
+    plan = PhasePlan("LP4", 1000, 40, widening=(0.5, 1.0), anneal_log_std=-3.0)
+    curriculum = Curriculum(replace(TINY, plan=(plan,)), Progress())
+    assert curriculum.noise_ceiling(0, np.array([-1.0, -0.5])) is None  # not on the full region yet
+    curriculum.progress.widening = 1
+    start = np.array([-1.0, -0.5])
+    np.testing.assert_allclose(curriculum.noise_ceiling(200, start), start)
+    for steps in (400, 600, 1000, 1500):
+        done = min(1.0, (steps - 200) / 800)
+        np.testing.assert_allclose(curriculum.noise_ceiling(steps, np.zeros(2)), start + done * (-3.0 - start))
+    curriculum.next_phase()
+    assert curriculum.progress.anneal_from is None
+
+
+def test_annealing_caps_the_exploration_noise_of_a_run(tmp_path):
+    plan = PhasePlan("LP4", 2048, 40, anneal_log_std=-3.0, stop_when_promoted=False)
+    config = replace(TINY, plan=(plan,), chunk_steps=512)
+    training.train(config, tmp_path / "annealed", quiet=True)
+    training.train(replace(config, plan=(replace(plan, anneal_log_std=None),)), tmp_path / "free", quiet=True)
+    annealed = pd.read_parquet(tmp_path / "annealed" / "training_log.parquet")
+    free = pd.read_parquet(tmp_path / "free" / "training_log.parquet")
+    # The last rollouts of each chunk began 256 steps before its end, under the ceiling of then;
+    # the update after it moves the log std by about one Adam step size per minibatch at most.
+    ceiling = -1.0 + (annealed["phase_steps"] - 256) / 2048 * (-3.0 + 1.0)
+    np.testing.assert_allclose(annealed["log_std"], ceiling, atol=0.01)
+    assert (free["log_std"] > -1.05).all()
+
+
+def test_sb3_takes_step_size_and_clip_range_from_the_curriculum():
+    plan = PhasePlan("LP4", 4096, 40, widening=(0.5, 1.0), final_learning_rate=1e-4, final_clip_range=0.1)
+    config = replace(TINY, plan=(plan,), learning_rate=3e-4, clip_range=0.2)
+    curriculum = Curriculum(config, Progress())
+    model = build_model(config, curriculum.region, 40, curriculum)
+    model.learn(256)
+    assert model.policy.optimizer.param_groups[0]["lr"] == 3e-4 and model.clip_range(0.5) == 0.2
+    curriculum.progress.widening = 1  # promoted to the full region
+    model.learn(256, reset_num_timesteps=False)
+    assert model.policy.optimizer.param_groups[0]["lr"] == 1e-4 and model.clip_range(0.5) == 0.1
+
+
+def test_bad_distribution_is_named():
+    with pytest.raises(ValueError, match="clipped, squashed, gsde"):
+        TrainConfig(distribution="beta")
+
+
+def test_export_is_chosen_by_deterministic_validation_with_intervals(tmp_path, monkeypatch):
+    """Scripted rates: the validation starts and the evaluation starts disagree on the best chunk."""
+    episodes = 50
+    validation = iter([(38, 4), (47, 2), (36, 1), (40, 0)])  # (docked, collided) per chunk
+    evaluation = iter([(10, 0), (20, 0), (49, 0), (30, 0)])
+    seen = []
+
+    def scripted(policy, region, n, seconds, seed):
+        is_validation = seed == TINY.seed + training.VALIDATION_SEED_OFFSET
+        docked, collided = next(validation if is_validation else evaluation)
+        if is_validation:
+            seen.append({k: v.clone() for k, v in policy.state_dict().items()})
+        scores = {"episodes": n, "docked": docked / n, "collided": collided / n}
+        for name, count in (("docked", docked), ("collided", collided)):
+            scores[f"{name}_low"], scores[f"{name}_high"] = training.wilson_interval(count, n)
+        return scores
+
+    monkeypatch.setattr(training, "evaluate_policy", scripted)
+    plan = PhasePlan("LP4", 1024, 40, stop_when_promoted=False)
+    config = replace(TINY, plan=(plan,), evaluation_episodes=episodes, validation_episodes=episodes, validation_seconds=30)
+    agent = load_policy(training.train(config, tmp_path, quiet=True))
+    # Independent truth: scipy's Wilson intervals; the pessimistic score docked_low - 3 collided_high.
+    rates = [(38, 4), (47, 2), (36, 1), (40, 0)]
+    interval = [(binomtest(d, episodes).proportion_ci(method="wilson").low,
+                 binomtest(c, episodes).proportion_ci(method="wilson").high) for d, c in rates]
+    pessimistic = [low - 3 * high for low, high in interval]
+    best = int(np.argmax(pessimistic))
+    point_best = int(np.argmax([(d - 3 * c) / episodes for d, c in rates]))
+    assert best == 3 and point_best == 1  # the intervals change the choice
+    assert agent.metadata["exported"]["total_steps"] == 256 * (best + 1)
+    assert agent.metadata["exported"]["selected_by"] == "validation"
+    state = agent.policy.state_dict()
+    assert all(torch.equal(state[name], seen[best][name]) for name in state)
+    log = pd.read_parquet(tmp_path / "training_log.parquet")
+    assert log["selected"].tolist() == [score > max(pessimistic[:k], default=-np.inf) for k, score in enumerate(pessimistic)]
+    assert log["val_docked"].tolist() == [d / episodes for d, _ in rates]
 
 
 def test_a_killed_run_resumes_from_its_checkpoint(tmp_path, monkeypatch):
@@ -98,7 +227,7 @@ def test_sb3_adapter_resets_finished_vessels_in_the_same_step():
     from dockxai.agent.vec_env import DockingSB3VecEnv
     from dockxai.simulation.core import RewardConfig
 
-    venv = DockingSB3VecEnv(3, start_region("LP2"), max_steps=5, reward=RewardConfig(), seed=0)
+    venv = DockingSB3VecEnv(3, start_region("LP2"), max_episode_steps=5, reward=RewardConfig(), seed=0)
     first = venv.reset()
     for step in range(5):
         venv.step_async(np.zeros((3, 5)))

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from dockxai import ACTION_COLUMNS, STATE_COLUMNS
 from dockxai.errors import DockxaiError
 from dockxai.storage import atomic_path
 
@@ -33,9 +34,9 @@ ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh}
 class PolicyArchitecture:
     """Shape of the policy network."""
 
-    n_states: int = 9
+    n_states: int = len(STATE_COLUMNS)
     hidden: tuple[int, ...] = (400, 400)
-    n_actions: int = 5
+    n_actions: int = len(ACTION_COLUMNS)
     activation: str = "relu"
     """Hidden-layer activation: "relu" (the thesis) or "tanh" (the original code)."""
     clip: float = 10.0

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
-from dockxai.simulation.harbour import Harbour, observe
+from dockxai.simulation.harbour import D_OBS, PSI_TILDE, Harbour, observe
 from dockxai.simulation.vessel import euler_step, generalized_forces, physical_actions, wrap_angle
 
 
@@ -54,11 +54,23 @@ class DockingCriterion:
     """Greatest speed over ground sqrt(u^2 + v^2) (m/s)."""
 
     def holds(self, eta: np.ndarray, nu: np.ndarray, berth: np.ndarray) -> np.ndarray:
-        """True where the vessels lie docked, (N,) bool."""
-        distance = np.hypot(eta[:, 0] - berth[:, 0], eta[:, 1] - berth[:, 1])
-        heading = np.abs(wrap_angle(eta[:, 2] - berth[:, 2]))
-        speed = np.hypot(nu[:, 0], nu[:, 1])
-        return (distance < self.distance) & (heading < self.heading) & (speed < self.speed)
+        """True where the vessels at poses eta (N, 3) with velocities nu (N, 3) lie docked at
+        berth ((N, 3) or (3,)), (N,) bool."""
+        eta = np.asarray(eta, dtype=float)
+        berth = np.broadcast_to(np.asarray(berth, dtype=float), eta.shape)
+        return _holds(eta, np.asarray(nu, dtype=float), berth, float(self.distance), float(self.heading),
+                      float(self.speed))
+
+
+@numba.njit(cache=True)
+def _holds(eta, nu, berth, distance, heading, speed):
+    """Kernel of `DockingCriterion.holds`: compiled, as it runs at every step of every rollout."""
+    docked = np.empty(eta.shape[0], dtype=np.bool_)
+    for i in range(eta.shape[0]):
+        psi_tilde = wrap_angle(eta[i, 2] - berth[i, 2])
+        docked[i] = (np.hypot(eta[i, 0] - berth[i, 0], eta[i, 1] - berth[i, 1]) < distance
+                     and abs(psi_tilde) < heading and np.hypot(nu[i, 0], nu[i, 1]) < speed)
+    return docked
 
 
 def check_actions(actions: np.ndarray, n_vessels: int) -> np.ndarray:
@@ -137,7 +149,8 @@ class DockingCore:
     def _reward(self, observation: np.ndarray, actions: np.ndarray, distance_before: np.ndarray) -> np.ndarray:
         c = self.reward
         reward = _reward_terms(
-            self.distance_to_berth(), distance_before, observation, actions, self.previous_action, self.on_land,
+            self.distance_to_berth(), distance_before, observation[:, PSI_TILDE], observation[:, D_OBS],
+            actions, self.previous_action, self.on_land,
             c.berth_weight, c.berth_sigma, c.heading_weight, c.heading_sigma, c.heading_radius, c.obstacle_weight,
             c.action_change_weight, c.collision_penalty, c.progress_weight,
         )
@@ -147,11 +160,10 @@ class DockingCore:
 
 
 @numba.njit(cache=True)
-def _reward_terms(distance, distance_before, observation, actions, previous_action, on_land, berth_weight,
+def _reward_terms(distance, distance_before, psi_tilde, d_obs, actions, previous_action, on_land, berth_weight,
                   berth_sigma, heading_weight, heading_sigma, heading_radius, obstacle_weight,
                   action_change_weight, collision_penalty, progress_weight):
     """The terms of `RewardConfig`, compiled: per vessel, in the order the fields are documented."""
-    psi_tilde, d_obs = observation[:, 8], observation[:, 6]
     reward = berth_weight * np.exp(-(distance**2) / (2 * berth_sigma**2))
     heading = heading_weight * np.exp(-(psi_tilde**2) / (2 * heading_sigma**2))
     reward += np.where(distance < heading_radius, heading, 0.0)

@@ -11,7 +11,21 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
+from dockxai import STATE_COLUMNS
 from dockxai.simulation.vessel import wrap_angle
+
+# Where each state sits in an observation row. The kernels take these as arguments: numba would
+# freeze module globals into its on-disk cache, which a change of STATE_COLUMNS does not invalidate.
+X_TILDE = STATE_COLUMNS.index("x_tilde")
+Y_TILDE = STATE_COLUMNS.index("y_tilde")
+ON_LAND = STATE_COLUMNS.index("l")
+U = STATE_COLUMNS.index("u")
+V = STATE_COLUMNS.index("v")
+R = STATE_COLUMNS.index("r")
+D_OBS = STATE_COLUMNS.index("d_obs")
+PSI_TILDE_OBS = STATE_COLUMNS.index("psi_tilde_obs")
+PSI_TILDE = STATE_COLUMNS.index("psi_tilde")
+_COLUMNS = np.array([X_TILDE, Y_TILDE, ON_LAND, U, V, R, D_OBS, PSI_TILDE_OBS, PSI_TILDE])
 
 WATER = np.array(
     [(120.0, 588.0), (1242.0, 457.2), (1242.0, 504.0), (1194.0, 596.4), (120.0, 984.0)]
@@ -155,7 +169,7 @@ def observe(
     harbour: Harbour, eta: np.ndarray, nu: np.ndarray, berth: np.ndarray, on_land: np.ndarray,
     corners: np.ndarray | None = None,
 ) -> np.ndarray:
-    """The nine states `x_tilde, y_tilde, l, u, v, r, d_obs, psi_tilde_obs, psi_tilde`, (N, 9).
+    """The nine states of `dockxai.STATE_COLUMNS`, (N, 9), in that column order.
 
     `berth` is (N, 3) or (3,): the target pose. `[x_tilde, y_tilde] = R(psi)^T (p_berth - p)` (m,
     body frame); `l` is 1.0 where the hull touches land; u, v (m/s), r (rad/s) are the body
@@ -165,19 +179,23 @@ def observe(
     berth = np.ascontiguousarray(np.broadcast_to(berth, eta.shape), dtype=float)
     d_obs, psi_tilde_obs = harbour.nearest_obstacle(eta, corners)
     return _states(np.ascontiguousarray(eta, dtype=float), np.ascontiguousarray(nu, dtype=float), berth,
-                   np.asarray(on_land, dtype=np.bool_), d_obs, psi_tilde_obs)
+                   np.asarray(on_land, dtype=np.bool_), d_obs, psi_tilde_obs, _COLUMNS)
 
 
 @numba.njit(cache=True)
-def _states(eta, nu, berth, on_land, d_obs, psi_tilde_obs):
+def _states(eta, nu, berth, on_land, d_obs, psi_tilde_obs, columns):
+    """Kernel of `observe`; `columns` holds the positions of x_tilde, y_tilde, l, u, v, r, d_obs,
+    psi_tilde_obs, psi_tilde in a row."""
     cos_psi, sin_psi = np.cos(eta[:, 2]), np.sin(eta[:, 2])
     dx, dy = berth[:, 0] - eta[:, 0], berth[:, 1] - eta[:, 1]
-    states = np.empty((eta.shape[0], 9))
-    states[:, 0] = cos_psi * dx + sin_psi * dy
-    states[:, 1] = cos_psi * dy - sin_psi * dx
-    states[:, 2] = on_land
-    states[:, 3:6] = nu
-    states[:, 6] = d_obs
-    states[:, 7] = psi_tilde_obs
-    states[:, 8] = wrap_angle(eta[:, 2] - berth[:, 2])
+    states = np.empty((eta.shape[0], columns.shape[0]))
+    states[:, columns[0]] = cos_psi * dx + sin_psi * dy
+    states[:, columns[1]] = cos_psi * dy - sin_psi * dx
+    states[:, columns[2]] = on_land
+    states[:, columns[3]] = nu[:, 0]
+    states[:, columns[4]] = nu[:, 1]
+    states[:, columns[5]] = nu[:, 2]
+    states[:, columns[6]] = d_obs
+    states[:, columns[7]] = psi_tilde_obs
+    states[:, columns[8]] = wrap_angle(eta[:, 2] - berth[:, 2])
     return states

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dockxai.simulation.core import DockingCore, DockingCriterion, RewardConfig
-from dockxai.simulation.harbour import Harbour
+from dockxai.simulation.harbour import D_OBS, Harbour
 
 Controller = Callable[[np.ndarray], np.ndarray]
 
@@ -83,7 +83,7 @@ def rollout(
     alive = ~core.on_land
     collision_time = np.where(core.on_land, 0, -1)
     docked_since = np.full(n, np.nan)
-    least_d_obs = states[:, 6].copy()
+    least_d_obs = states[:, D_OBS].copy()
     returns = np.zeros(n)
     trace = _Trace(steps, n) if record else None
     if trace:
@@ -99,7 +99,7 @@ def rollout(
         hit = alive & result.collided
         collision_time[hit] = k + 1
         states = np.where(alive[:, None], result.observation, states)
-        least_d_obs = np.where(alive, np.minimum(least_d_obs, states[:, 6]), least_d_obs)
+        least_d_obs = np.where(alive, np.minimum(least_d_obs, states[:, D_OBS]), least_d_obs)
         alive = alive & ~hit
         docked_now = alive & criterion.holds(core.eta, core.nu, core.berth)
         docked_since = np.where(docked_now, np.where(np.isnan(docked_since), k + 1, docked_since), np.nan)
