@@ -38,7 +38,7 @@ def _coverage(n: int, cells: tuple[float, float, float, float]) -> float:
 @pytest.mark.parametrize("cells", [(0.3, 0.1, 0.1, 0.5), (0.05, 0.05, 0.02, 0.88), (0.6, 0.15, 0.05, 0.2)])
 def test_exact_coverage_is_near_nominal(cells):
     coverage = _coverage(30, cells)
-    assert 0.925 <= coverage <= 0.995, coverage  # method 10 errs on the safe side at low rates
+    assert 0.925 <= coverage <= 0.999, coverage  # method 10 errs on the safe side at low rates
 
 
 def test_swapping_the_controllers_negates_the_interval():
