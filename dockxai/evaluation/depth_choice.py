@@ -1,0 +1,143 @@
+"""Choosing one tree depth per action so that the five trees together drive like the agent.
+
+The thesis (Table 4.9) picks each action's depth from its single replacement alone. Closed-loop
+results are not monotone in depth, and trees that are each harmless alone can fail together, so
+the choice here is made for the whole controller:
+
+1. per action, the shallowest depth whose single replacement passes the paired test against the
+   agent (`Margins`); where none passes, the depth with the best single result;
+2. the joint set of those depths is sailed; while it fails, every move that changes one action's
+   depth to another fitted depth is sailed, and the best move (fewest collisions, then most
+   docked, then shallowest in total) is taken if it beats the current set; the search stops when
+   the set passes, when no move improves it, or when the round budget is spent.
+
+Every outcome here must come from validation starts; the chosen set is then reported on separate
+evaluation starts, so that the rates shown are not those it was selected on.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from dockxai.evaluation.paired import paired_difference
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """Closed-loop outcome of one configuration, per episode of the shared starts."""
+
+    collided: np.ndarray
+    """(n,) bool: the hull touched land."""
+    docked: np.ndarray
+    """(n,) bool: docked at the end of the episode."""
+
+    @property
+    def collisions(self) -> int:
+        return int(np.count_nonzero(self.collided))
+
+    @property
+    def dockings(self) -> int:
+        return int(np.count_nonzero(self.docked))
+
+
+@dataclass(frozen=True)
+class Margins:
+    """Non-inferiority margins of the paired test against the agent (fractions of episodes)."""
+
+    collision: float = 0.01
+    """The upper 95 % bound of (collision rate - the agent's) may be at most this."""
+    docked: float = 0.02
+    """The lower 95 % bound of (docked rate - the agent's) may be no lower than minus this."""
+
+
+def paired_verdict(outcome: Outcome, agent: Outcome, margins: Margins = Margins()) -> dict[str, float | bool]:
+    """Paired differences to the agent (collision and docked, with 95 % intervals) and `passes`."""
+    collision = paired_difference(outcome.collided, agent.collided)
+    docked = paired_difference(outcome.docked, agent.docked)
+    passes = collision["diff_high"] <= margins.collision + 1e-12 and docked["diff_low"] >= -margins.docked - 1e-12
+    return {
+        "collision_diff": collision["diff"], "collision_diff_low": collision["diff_low"],
+        "collision_diff_high": collision["diff_high"],
+        "docked_diff": docked["diff"], "docked_diff_low": docked["diff_low"], "docked_diff_high": docked["diff_high"],
+        "passes": bool(passes),
+    }
+
+
+def _rank(outcome: Outcome, agent: Outcome, depths: Mapping[str, int], margins: Margins) -> tuple:
+    """Smaller is better: passing first, then fewest collisions, most docked, shallowest in total."""
+    return (not paired_verdict(outcome, agent, margins)["passes"], outcome.collisions, -outcome.dockings,
+            sum(depths.values()))
+
+
+def choose_single_depths(single: Mapping[str, Mapping[int, Outcome]], agent: Outcome,
+                         margins: Margins = Margins()) -> dict[str, int]:
+    """Per action, the shallowest depth whose single replacement passes; else its best depth."""
+    chosen = {}
+    for action, by_depth in single.items():
+        if not by_depth:
+            continue
+        passing = [d for d, o in by_depth.items() if paired_verdict(o, agent, margins)["passes"]]
+        chosen[action] = min(passing) if passing else min(by_depth, key=lambda d: _rank(by_depth[d], agent, {action: d}, margins))
+    return chosen
+
+
+@dataclass(frozen=True)
+class JointChoice:
+    """The chosen depth per action, whether that set passed, and every set sailed on the way."""
+
+    depths: dict[str, int]
+    passed: bool
+    steps: pd.DataFrame
+    """One row per sailed set: round, the move (action, depth), the depths, counts, verdict, accepted."""
+
+
+def search_joint_depths(
+    start: Mapping[str, int],
+    fitted: Mapping[str, Sequence[int]],
+    sail: Callable[[list[dict[str, int]]], list[Outcome]],
+    agent: Outcome,
+    *,
+    margins: Margins = Margins(),
+    max_rounds: int = 4,
+) -> JointChoice:
+    """Improve the joint depth set `start` one action at a time (see the module docstring).
+
+    `sail(sets)` runs the five-tree controllers of the given depth sets on the validation starts
+    (paired with `agent`) and returns their outcomes in order; `fitted` lists each action's
+    available depths. At most `max_rounds` rounds of moves are sailed.
+    """
+    actions = list(start)
+    current = dict(start)
+    rows: list[dict] = []
+
+    def record(round_: int, move: tuple[str, int] | None, depths: dict[str, int], outcome: Outcome,
+               accepted: bool) -> None:
+        verdict = paired_verdict(outcome, agent, margins)
+        rows.append({"round": round_, "action": move[0] if move else "", "depth": move[1] if move else -1,
+                     **{f"depth_{a}": depths[a] for a in actions}, "episodes": len(outcome.collided),
+                     "collisions": outcome.collisions, "dockings": outcome.dockings, **verdict, "accepted": accepted})
+
+    (outcome,) = sail([current])
+    record(0, None, current, outcome, True)
+    rank = _rank(outcome, agent, current, margins)
+    for round_ in range(1, max_rounds + 1):
+        if not rank[0]:  # passes
+            break
+        moves = [(a, d) for a in actions for d in fitted[a] if d != current[a]]
+        if not moves:
+            break
+        sets = [{**current, a: d} for a, d in moves]
+        outcomes = sail(sets)
+        ranks = [_rank(o, agent, s, margins) for o, s in zip(outcomes, sets)]
+        best = min(range(len(moves)), key=lambda i: ranks[i])
+        improves = ranks[best] < rank
+        for i, (move, depths, outcome) in enumerate(zip(moves, sets, outcomes)):
+            record(round_, move, depths, outcome, improves and i == best)
+        if not improves:
+            break
+        current, rank = sets[best], ranks[best]
+    return JointChoice(current, not rank[0], pd.DataFrame(rows))
