@@ -150,7 +150,7 @@ def scenario_traces(agent: AgentFile, configurations: list[Configuration], secon
     agent's actions, and the feature importance of each tree-driven action (NaN elsewhere)."""
     state = np.asarray(TABLE_4_1_POSE)
     n = len(configurations)
-    controller = GroupedController(agent.policy.act, configurations, 1)
+    controller = GroupedController(agent.policy.act, configurations, 1, record_agent=True)
     agent_actions: list[np.ndarray] = []
 
     def traced(states: np.ndarray) -> np.ndarray:

@@ -203,22 +203,38 @@ def parse_replacement(text: str, library: ModelLibrary, best_depths: Callable[[s
 class GroupedController:
     """Drives consecutive groups of vessels, each group by one configuration.
 
-    The agent's actions are computed once for every vessel (they are also recorded beside the
-    controller's own), then each group's replaced actions are overwritten by its models.
+    The agent is asked only for the vessels that still sail and whose configuration leaves it an
+    action (or for every vessel when `record_agent` is set, for traces that show both); each
+    group's replaced actions are then overwritten by its models.
     """
 
-    def __init__(self, agent_act: Callable[[np.ndarray], np.ndarray], configurations: list[Configuration], group_size: int) -> None:
+    takes_alive = True
+    """The rollout passes the mask of vessels still sailing (see `dockxai.simulation.rollout`)."""
+
+    def __init__(self, agent_act: Callable[[np.ndarray], np.ndarray], configurations: list[Configuration],
+                 group_size: int, *, record_agent: bool = False) -> None:
         self.agent_act = agent_act
         self.configurations = configurations
         self.group_size = group_size
+        self.record_agent = record_agent
         self.last_agent_actions: np.ndarray | None = None
+        needs = [record_agent or len(c.models) < len(ACTION_COLUMNS) for c in configurations]
+        self._agent_rows = np.repeat(np.array(needs, dtype=bool), group_size)
 
-    def __call__(self, states: np.ndarray) -> np.ndarray:
-        agent_actions = self.agent_act(states)
-        self.last_agent_actions = agent_actions
-        actions = agent_actions.copy()
+    def __call__(self, states: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
+        sailing = np.ones(len(states), dtype=bool) if alive is None else np.asarray(alive, dtype=bool)
+        ask = self._agent_rows[: len(states)] & sailing
+        actions = np.zeros((len(states), len(ACTION_COLUMNS)))
+        if ask.any():
+            actions[ask] = self.agent_act(states[ask])
+        self.last_agent_actions = actions.copy() if self.record_agent else None
         for g, configuration in enumerate(self.configurations):
-            rows = slice(g * self.group_size, (g + 1) * self.group_size)
+            if not configuration.models:
+                continue
+            rows = g * self.group_size + np.flatnonzero(sailing[g * self.group_size:(g + 1) * self.group_size])
+            if len(rows) == 0:
+                continue
+            group_states = states[rows]
             for action, model in configuration.models.items():
-                actions[rows, ACTION_COLUMNS.index(action)] = model.predict(states[rows])
+                actions[rows, ACTION_COLUMNS.index(action)] = model.predict(group_states)
         return actions

@@ -1,7 +1,9 @@
 """The rollout engine: N vessels driven by one controller for a fixed time, batched.
 
 A controller maps the states of all N vessels, (N, 9) raw units, to normalized actions (N, 5),
-so that a controller may treat groups of vessels differently by position. A vessel whose hull
+so that a controller may treat groups of vessels differently by position; a controller with a true
+`takes_alive` attribute is called as `controller(states, alive)` so that it may skip the vessels
+whose episode has ended. A vessel whose hull
 touches land stops there (its episode has ended; its answers are ignored); the others sail on
 until `steps` seconds have passed. `collect`, `simulate`, `evaluate` and the agent's
 promotion checks all run through `rollout`.
@@ -89,7 +91,8 @@ def rollout(
     if trace:
         trace.put_state(0, states, core.eta, alive)
     for k in range(steps):
-        actions = np.where(alive[:, None], controller(states), 0.0)
+        answer = controller(states, alive) if getattr(controller, "takes_alive", False) else controller(states)
+        actions = np.where(alive[:, None], answer, 0.0)
         previous_eta, previous_nu = core.eta.copy(), core.nu.copy()
         result = core.step(actions)
         # Vessels that already collided stay where they ended.
