@@ -1,0 +1,476 @@
+"""DAgger with VIPER-style weights: trees that learn on the states they visit themselves.
+
+Plain imitation fits on the states the expert visits. A small tree errs a little, the errors
+compound, and the tree drives into states the expert never visits and where it has no data.
+DAgger (Ross, Gordon and Bagnell 2011) closes that gap by aggregation:
+
+    iteration 0:  fit the learner on the initial dataset (the expert's own episodes)
+    iteration i:  roll out the mixture policy: at each vessel-step the expert acts with
+                  probability beta**i, the current learner otherwise
+                  label every visited state with the expert's deterministic action
+                  append the labelled episodes to the aggregate and refit on all of it
+                  judge the new learner in closed loop on fixed validation starts
+
+and keeps the best iteration by closed loop (fewest collisions, then most docked, then shortest
+mean time to dock). VIPER (Bastani, Pu and Solar-Lezama 2018) also weights each state by how
+much the outcome depends on the action there (`dockxai.distillation.criticality`).
+
+Bookkeeping: new episodes go to train or validation whole (by episode); the test split stays the
+initial dataset's, so offline numbers of every iteration compare. Iteration 0 is fitted
+unweighted (it is plain imitation, the comparison arm); weights apply from iteration 1 on.
+Neither tree estimator of dockxai can start from a previous tree, so every iteration refits
+from scratch on the aggregate (as DAgger's definition does). Estimators whose `fit` takes no
+`sample_weight` (ORT, LMT) get the weights by weighted resampling of the training rows (with
+replacement, seeded; as many draws as rows).
+
+The loop is generic over its parts: an expert (states -> actions, deterministic), a `Learner`
+(one model per action, or one for all), and an `Environment` that draws starts and rolls out N
+vessels from them (`DockingEnvironment` in `dockxai.distillation.docking`; a toy in the tests).
+Every random choice comes from `numpy.random.SeedSequence([seed, stream, iteration])`.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+import pandas as pd
+from joblib import Parallel, delayed
+from sklearn.base import clone
+from sklearn.utils.validation import has_fit_parameter
+
+from dockxai.distillation.criticality import normalise_weights
+from dockxai.evaluation.metrics import regression_scores, wilson_interval
+from dockxai.simulation.rollout import Rollout
+
+Policy = Callable[[np.ndarray], np.ndarray]
+"""States (N, n_states) -> actions (N, n_actions)."""
+
+SPLITS = ("train", "validation", "test")
+WEIGHTINGS = ("none", "criticality", "proximity")
+AGENT_SOURCE = "agent"
+"""`source` of the initial dataset's rows; later rows have "iteration i"."""
+
+# Random streams: each purpose and iteration draws from its own SeedSequence.
+_STARTS, _MIXTURE, _SPLIT, _FIT, _WEIGHTS, _VALIDATION = range(6)
+_LABEL_BATCH = 65536
+
+
+@dataclass(frozen=True)
+class DaggerConfig:
+    """Settings of one DAgger run; every field is worth recording in provenance."""
+
+    iterations: int = 10
+    """DAgger iterations after iteration 0 (the plain fit on the initial dataset)."""
+    episodes: int = 100
+    """New episodes rolled out per iteration."""
+    seconds: int = 1000
+    """Length of every new episode and every validation episode (s, 1 Hz)."""
+    beta: float = 0.5
+    """The expert acts with probability beta**i at each vessel-step of iteration i (0: never)."""
+    validation_episodes: int = 200
+    """Closed-loop validation starts, the same for every iteration (not the evaluation starts)."""
+    validation_fraction: float = 1.0 / 17.0
+    """Share of each iteration's new episodes in the validation split; the rest train. The
+    default keeps collect's 80 : 5 train : validation ratio."""
+    weighting: str = "none"
+    """State weights from iteration 1: "none", "criticality" or "proximity" (see criticality.py)."""
+    evaluate_expert: bool = True
+    """Also roll out the expert on the validation starts (its rates, for reference)."""
+    seed: int = 0
+    """Seed of the starts, mixture choices, splits, resampling and weights."""
+
+    def __post_init__(self) -> None:
+        def whole(name: str, low: int) -> None:
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+
+        whole("iterations", 0)
+        whole("episodes", 1)
+        whole("seconds", 1)
+        whole("validation_episodes", 1)
+        whole("seed", 0)
+        if not 0.0 <= self.beta <= 1.0:
+            raise ValueError(f"beta must be in [0, 1], got {self.beta!r}")
+        if not 0.0 <= self.validation_fraction < 1.0:
+            raise ValueError(f"validation_fraction must be in [0, 1), got {self.validation_fraction!r}")
+        if self.weighting not in WEIGHTINGS:
+            raise ValueError(f"unknown weighting '{self.weighting}'; valid: {', '.join(WEIGHTINGS)}")
+
+    def expert_probability(self, iteration: int) -> float:
+        """Probability that the expert acts at a vessel-step of `iteration` (>= 1): beta**i."""
+        return float(self.beta**iteration)
+
+
+class Environment(Protocol):
+    """Where episodes happen: draws starts and rolls out N vessels from them, batched."""
+
+    state_columns: tuple[str, ...]
+    action_columns: tuple[str, ...]
+    pose_columns: tuple[str, ...]
+    """Columns of `Rollout.poses` copied into the episodes table (may be empty)."""
+
+    def sample_starts(self, rng: np.random.Generator, n: int) -> Any:
+        """n starts, in whatever form `rollout` takes."""
+
+    def rollout(self, controller: Policy, starts: Any, seconds: int, *, record: bool = True,
+                on_step: Callable[[int], None] | None = None) -> Rollout:
+        """Drive every start for `seconds` steps; with `record`, `states`, `alive` (and `poses`)
+        are filled; `collided`, `docked` and `time_to_dock` always."""
+
+    def weigh(self, kind: str, rows: pd.DataFrame, expert: Policy, rng: np.random.Generator) -> np.ndarray:
+        """Raw, non-negative importance of each row's state (`kind` one of WEIGHTINGS but "none")."""
+
+
+@dataclass(frozen=True)
+class DaggerProgress:
+    """A progress report: `completed` of `total` units of `phase` in `iteration`."""
+
+    iteration: int
+    phase: str
+    """"expert", "rollout", "label", "weights", "fit" or "validate"."""
+    completed: int
+    total: int
+
+
+ProgressCallback = Callable[[DaggerProgress], None]
+
+
+# ---------------------------------------------------------------------------------------------
+# The learner: one model per action (or one for all), and the controller they make
+
+
+class ModelController:
+    """The fitted models as one policy: states (N, n_states) -> actions (N, n_actions) in [-1, 1]."""
+
+    def __init__(self, models: dict[str, Any], state_columns: Sequence[str], action_columns: Sequence[str]) -> None:
+        self.models = models
+        self.state_columns = list(state_columns)
+        self.action_columns = list(action_columns)
+
+    def raw_predict(self, states: np.ndarray) -> np.ndarray:
+        """Unclipped predictions (N, n_actions), as the offline metrics see them."""
+        frame = pd.DataFrame(np.asarray(states, dtype=float), columns=self.state_columns)
+        if "all" in self.models:
+            return np.asarray(self.models["all"].predict(frame), dtype=float).reshape(len(frame), -1)
+        return np.column_stack([np.asarray(self.models[a].predict(frame), dtype=float) for a in self.action_columns])
+
+    def __call__(self, states: np.ndarray) -> np.ndarray:
+        return np.clip(self.raw_predict(states), -1.0, 1.0)
+
+
+@dataclass
+class Learner:
+    """Fits the models of one iteration on the aggregate.
+
+    `make(target)` returns a new unfitted estimator for `target`: an action name, or "all" when
+    `joint` (one multi-output model for every action, e.g. the LMT). An estimator whose `fit`
+    takes `X_val, y_val` (the ORT with cp="auto") gets the validation split; one that takes
+    `sample_weight` gets the weights, the others a weighted resample of the training rows.
+    """
+
+    make: Callable[[str], Any]
+    joint: bool = False
+    n_jobs: int = 1
+    """Models of one iteration fit in parallel over this many processes (joblib)."""
+
+    def fit(self, train: pd.DataFrame, validation: pd.DataFrame, state_columns: Sequence[str],
+            action_columns: Sequence[str], weights: np.ndarray | None, rng: np.random.Generator) -> dict[str, Any]:
+        """Models keyed by action (or "all"), fitted on `train` with optional row `weights` (mean 1)."""
+        targets = ["all"] if self.joint else list(action_columns)
+        estimators = {target: self.make(target) for target in targets}
+        resample = None
+        if weights is not None and not all(has_fit_parameter(e, "sample_weight") for e in estimators.values()):
+            resample = weighted_resample(weights, rng)
+        arguments = [(estimators[t], train, validation, list(state_columns),
+                      list(action_columns) if t == "all" else t, weights, resample) for t in targets]
+        if self.n_jobs == 1:
+            fitted = [_fit_one(*a) for a in arguments]
+        else:
+            fitted = Parallel(n_jobs=self.n_jobs)(delayed(_fit_one)(*a) for a in arguments)
+        return dict(zip(targets, fitted))
+
+
+def weighted_resample(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Row indices drawn with replacement with probability proportional to `weights`, as many as rows."""
+    weights = np.asarray(weights, dtype=float)
+    return np.sort(rng.choice(len(weights), size=len(weights), replace=True, p=weights / weights.sum()))
+
+
+def _fit_one(estimator: Any, train: pd.DataFrame, validation: pd.DataFrame, state_columns: list[str],
+             target: str | list[str], weights: np.ndarray | None, resample: np.ndarray | None) -> Any:
+    rows = train if resample is None else train.iloc[resample]
+    X, y = rows[state_columns].reset_index(drop=True), rows[target].reset_index(drop=True)
+    options: dict[str, Any] = {}
+    if weights is not None and resample is None:
+        options["sample_weight"] = np.asarray(weights, dtype=float)
+    if "X_val" in inspect.signature(estimator.fit).parameters and not validation.empty:
+        options.update(X_val=validation[state_columns].reset_index(drop=True),
+                       y_val=validation[target].reset_index(drop=True))
+    return estimator.fit(X, y, **options)
+
+
+def sklearn_learner(estimator: Any, *, joint: bool = False, n_jobs: int = 1) -> Learner:
+    """A Learner that clones `estimator` (unfitted, with its parameters) for every target."""
+    return Learner(lambda target: clone(estimator), joint=joint, n_jobs=n_jobs)
+
+
+# ---------------------------------------------------------------------------------------------
+# The mixture policy
+
+
+class MixturePolicy:
+    """At every call, each vessel is driven by the expert with probability `p_expert`, by the
+    learner otherwise; the choices (True: expert) are kept in `choices`, one (N,) array per step."""
+
+    def __init__(self, expert: Policy, learner: Policy, p_expert: float, rng: np.random.Generator) -> None:
+        self.expert, self.learner, self.p_expert, self.rng = expert, learner, p_expert, rng
+        self.choices: list[np.ndarray] = []
+
+    def __call__(self, states: np.ndarray) -> np.ndarray:
+        by_expert = self.rng.random(len(states)) < self.p_expert
+        self.choices.append(by_expert)
+        if by_expert.all():
+            return self.expert(states)
+        if not by_expert.any():
+            return self.learner(states)
+        expert_actions = self.expert(states[by_expert])
+        actions = np.empty((len(states), expert_actions.shape[1]))
+        actions[by_expert] = expert_actions
+        actions[~by_expert] = self.learner(states[~by_expert])
+        return actions
+
+
+# ---------------------------------------------------------------------------------------------
+# Closed-loop judgement and the choice of iteration
+
+
+def closed_loop(environment: Environment, controller: Policy, starts: Any, seconds: int,
+                on_step: Callable[[int], None] | None = None) -> dict[str, float]:
+    """Collision and docked counts and rates (Wilson 95 %) and mean time to dock (s) of a rollout."""
+    result = environment.rollout(controller, starts, seconds, record=False, on_step=on_step)
+    return outcome_summary(result.collided, result.docked, result.time_to_dock)
+
+
+def outcome_summary(collided: np.ndarray, docked: np.ndarray, time_to_dock: np.ndarray) -> dict[str, float]:
+    """Rates with Wilson 95 % intervals; `mean_time_to_dock` over the docked episodes (NaN if none)."""
+    n = len(collided)
+    collisions, docks = int(np.sum(collided)), int(np.sum(docked))
+    collision_low, collision_high = wilson_interval(collisions, n)
+    docked_low, docked_high = wilson_interval(docks, n)
+    times = np.asarray(time_to_dock, dtype=float)[np.asarray(docked, dtype=bool)]
+    return {
+        "episodes": n, "collisions": collisions, "collision_rate": collisions / n if n else math.nan,
+        "collision_low": collision_low, "collision_high": collision_high,
+        "docked": docks, "docked_rate": docks / n if n else math.nan, "docked_low": docked_low,
+        "docked_high": docked_high, "mean_time_to_dock": float(times.mean()) if times.size else math.nan,
+    }
+
+
+def select_iteration(table: pd.DataFrame) -> int:
+    """The kept iteration: fewest collisions, then most docked, then shortest mean time to dock
+    (none docked counts as longest), then the earliest iteration."""
+    time_to_dock = table["mean_time_to_dock"].fillna(math.inf)
+    order = np.lexsort((table["iteration"].to_numpy(), time_to_dock.to_numpy(),
+                        -table["docked"].to_numpy(), table["collisions"].to_numpy()))
+    return int(table["iteration"].iloc[order[0]])
+
+
+# ---------------------------------------------------------------------------------------------
+# The loop
+
+
+@dataclass
+class DaggerResult:
+    """What a DAgger run produced."""
+
+    table: pd.DataFrame
+    """One row per iteration: aggregate size, seconds, offline test metrics per action,
+    closed-loop validation counts, rates and Wilson intervals, and `kept`."""
+    aggregate: pd.DataFrame
+    """The initial dataset and every labelled episode, with `source` ("agent", "iteration i")."""
+    models: dict[str, Any]
+    """The kept iteration's fitted models, keyed by action (or "all")."""
+    kept_iteration: int
+    iteration_models: list[dict[str, Any]] = field(default_factory=list)
+    """The models of every iteration, by iteration."""
+    expert: dict[str, float] | None = None
+    """The expert's closed-loop summary on the same validation starts, when evaluated."""
+
+
+def dagger(
+    initial: pd.DataFrame,
+    expert: Policy,
+    learner: Learner,
+    environment: Environment,
+    config: DaggerConfig = DaggerConfig(),
+    *,
+    progress: ProgressCallback | None = None,
+) -> DaggerResult:
+    """Run DAgger from the `initial` episodes table (columns episode, t, split, the
+    environment's states and actions); see the module docstring for the algorithm."""
+    states, actions = list(environment.state_columns), list(environment.action_columns)
+    aggregate = _initial_aggregate(initial, states, actions)
+    report = progress or (lambda event: None)
+    test = aggregate[aggregate["split"] == "test"]
+
+    validation_starts = environment.sample_starts(_rng(config.seed, _VALIDATION, 0), config.validation_episodes)
+    expert_summary = None
+    if config.evaluate_expert:
+        expert_summary = closed_loop(environment, expert, validation_starts, config.seconds,
+                                     _stepper(report, 0, "expert", config.seconds))
+    if config.weighting != "none":
+        aggregate["criticality"] = _weigh(environment, config, aggregate, expert, 0, report)
+
+    rows, iteration_models = [], []
+    models: dict[str, Any] | None = None
+    for iteration in range(config.iterations + 1):
+        record: dict[str, Any] = {"iteration": iteration, "expert_probability": 0.0 if iteration == 0 else
+                                  config.expert_probability(iteration)}
+        if iteration >= 1:
+            controller = ModelController(models, states, actions)
+            new, rollout_record = _aggregate_iteration(environment, expert, controller, config, iteration,
+                                                       aggregate, report)
+            if config.weighting != "none":
+                started = time.perf_counter()
+                new["criticality"] = _weigh(environment, config, new, expert, iteration, report)
+                rollout_record["weight_seconds"] = time.perf_counter() - started
+            aggregate = pd.concat([aggregate, new], ignore_index=True)
+            record.update(rollout_record)
+        train = aggregate[aggregate["split"] == "train"]
+        validation = aggregate[aggregate["split"] == "validation"]
+        weights = None
+        if iteration >= 1 and config.weighting != "none":
+            weights = normalise_weights(train["criticality"].to_numpy())
+        report(DaggerProgress(iteration, "fit", 0, 1))
+        started = time.perf_counter()
+        models = learner.fit(train, validation, states, actions, weights, _rng(config.seed, _FIT, iteration))
+        record["fit_seconds"] = time.perf_counter() - started
+        report(DaggerProgress(iteration, "fit", 1, 1))
+        controller = ModelController(models, states, actions)
+        record.update(rows=len(aggregate), train_rows=len(train), validation_rows=len(validation),
+                      episodes_in_aggregate=int(aggregate["episode"].nunique()))
+        record.update(_offline_scores(controller, test, states, actions))
+        started = time.perf_counter()
+        record.update(closed_loop(environment, controller, validation_starts, config.seconds,
+                                  _stepper(report, iteration, "validate", config.seconds)))
+        record["validation_seconds"] = time.perf_counter() - started
+        rows.append(record)
+        iteration_models.append(models)
+
+    table = pd.DataFrame(rows)
+    kept = select_iteration(table)
+    table["kept"] = table["iteration"] == kept
+    return DaggerResult(table, aggregate, iteration_models[kept], kept, iteration_models, expert_summary)
+
+
+def _initial_aggregate(initial: pd.DataFrame, states: list[str], actions: list[str]) -> pd.DataFrame:
+    missing = [c for c in ["episode", "t", "split", *states, *actions] if c not in initial.columns]
+    if missing:
+        raise ValueError(f"the initial dataset lacks the columns {', '.join(missing)}")
+    unknown = set(initial["split"].unique()) - set(SPLITS)
+    if unknown:
+        raise ValueError(f"the initial dataset has unknown splits {sorted(unknown)}; valid: {', '.join(SPLITS)}")
+    for split in ("train", "test"):
+        if not (initial["split"] == split).any():
+            raise ValueError(f"the initial dataset has no '{split}' rows")
+    if initial.groupby("episode")["split"].nunique().max() > 1:
+        raise ValueError("an episode of the initial dataset lies in more than one split")
+    aggregate = initial.reset_index(drop=True).copy()
+    aggregate["source"] = AGENT_SOURCE
+    return aggregate
+
+
+def _aggregate_iteration(environment: Environment, expert: Policy, learner: Policy, config: DaggerConfig,
+                         iteration: int, aggregate: pd.DataFrame,
+                         report: ProgressCallback) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """Roll out the mixture from new starts and label the visited states by the expert."""
+    started = time.perf_counter()
+    starts = environment.sample_starts(_rng(config.seed, _STARTS, iteration), config.episodes)
+    mixture = MixturePolicy(expert, learner, config.expert_probability(iteration),
+                            _rng(config.seed, _MIXTURE, iteration))
+    result = environment.rollout(mixture, starts, config.seconds,
+                                 on_step=_stepper(report, iteration, "rollout", config.seconds))
+    rollout_seconds = time.perf_counter() - started
+    report(DaggerProgress(iteration, "label", 0, 1))
+    started = time.perf_counter()
+    splits = assign_new_splits(config.episodes, config.validation_fraction, _rng(config.seed, _SPLIT, iteration))
+    first_episode = int(aggregate["episode"].max()) + 1
+    new = labelled_episodes(result, np.stack(mixture.choices), expert, splits, environment, first_episode,
+                            f"iteration {iteration}")
+    report(DaggerProgress(iteration, "label", 1, 1))
+    acted = result.alive[: config.seconds]
+    return new, {
+        "new_rows": len(new), "expert_share": float(np.stack(mixture.choices)[acted].mean()) if acted.any() else math.nan,
+        "mixture_collisions": int(result.collided.sum()), "mixture_docked": int(result.docked.sum()),
+        "rollout_seconds": rollout_seconds, "label_seconds": time.perf_counter() - started,
+    }
+
+
+def assign_new_splits(n_episodes: int, validation_fraction: float, rng: np.random.Generator) -> np.ndarray:
+    """Split of each new episode: a seeded shuffle, round(fraction * n) to validation, the rest train."""
+    labels = np.full(n_episodes, "train", dtype=object)
+    labels[rng.permutation(n_episodes)[: int(round(validation_fraction * n_episodes))]] = "validation"
+    return labels
+
+
+def labelled_episodes(result: Rollout, expert_acted: np.ndarray, expert: Policy, splits: np.ndarray,
+                      environment: Environment, first_episode: int, source: str) -> pd.DataFrame:
+    """Every state in which a vessel acted, labelled with the expert's action, one row per second."""
+    steps = expert_acted.shape[0]
+    second, vessel = np.nonzero(result.alive[:steps])
+    order = np.lexsort((second, vessel))
+    second, vessel = second[order], vessel[order]
+    visited = result.states[second, vessel]
+    labels = np.concatenate([expert(visited[k : k + _LABEL_BATCH]) for k in range(0, len(visited), _LABEL_BATCH)]) \
+        if len(visited) else np.empty((0, len(environment.action_columns)))
+    frame = pd.DataFrame({"episode": (first_episode + vessel).astype(np.int64), "t": second.astype(np.int64),
+                          "split": pd.Series(splits[vessel], dtype=str)})
+    for j, name in enumerate(environment.pose_columns):
+        frame[name] = result.poses[second, vessel, j]
+    for j, name in enumerate(environment.state_columns):
+        frame[name] = visited[:, j]
+    for j, name in enumerate(environment.action_columns):
+        frame[name] = labels[:, j]
+    frame["collided"] = result.collided[vessel]
+    frame["docked"] = result.docked[vessel]
+    frame["expert_acted"] = expert_acted[second, vessel]
+    frame["source"] = source
+    return frame
+
+
+def _offline_scores(controller: ModelController, test: pd.DataFrame, states: list[str],
+                    actions: list[str]) -> dict[str, float]:
+    """`test_<metric>_<action>` (MAE, MSE, R^2) of the unclipped predictions on the test split."""
+    prediction = controller.raw_predict(test[states].to_numpy())
+    truth = test[actions].to_numpy()
+    scores = {}
+    for k, action in enumerate(actions):
+        for name, value in regression_scores(truth[:, k], prediction[:, k]).items():
+            scores[f"test_{name}_{action}"] = value
+    return scores
+
+
+def _weigh(environment: Environment, config: DaggerConfig, rows: pd.DataFrame, expert: Policy, iteration: int,
+           report: ProgressCallback) -> np.ndarray:
+    report(DaggerProgress(iteration, "weights", 0, 1))
+    raw = np.asarray(environment.weigh(config.weighting, rows, expert, _rng(config.seed, _WEIGHTS, iteration)),
+                     dtype=float)
+    if raw.shape != (len(rows),) or not np.all(np.isfinite(raw)) or np.any(raw < 0):
+        raise ValueError(f"the environment's '{config.weighting}' weights must be finite, non-negative, one per row")
+    report(DaggerProgress(iteration, "weights", 1, 1))
+    return raw
+
+
+def _rng(seed: int, stream: int, iteration: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([seed, stream, iteration]))
+
+
+def _stepper(report: ProgressCallback, iteration: int, phase: str, total: int) -> Callable[[int], None]:
+    return lambda k: report(DaggerProgress(iteration, phase, k, total))
