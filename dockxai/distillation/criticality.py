@@ -27,8 +27,8 @@ the expert is in no danger.
 
 Default: criticality. It is the measure that asks the question VIPER asks (what does a wrong
 action here cost?) in the simulator that defines the outcome, while proximity only guesses the
-answer from one feature. Raw values become weights by `normalise_weights`: a floor, so that no
-state drops out of the fit, then mean 1.
+answer from one feature. Raw values become weights by `normalise_weights`: clipped between a
+floor (no state drops out of the fit) and a ceiling (no state stands for hundreds), then mean 1.
 """
 
 from __future__ import annotations
@@ -43,7 +43,10 @@ from dockxai.simulation.core import RewardConfig
 from dockxai.simulation.rollout import Controller, rollout
 
 DEFAULT_FLOOR = 0.1
-"""Least weight, as a share of the mean raw value."""
+"""Least weight, as a multiple of the mean raw value."""
+DEFAULT_CEILING = 20.0
+"""Greatest weight, as a multiple of the mean raw value: a state where a perturbation collides
+costs the 600 of the collision penalty, and uncapped it would stand for hundreds of rows."""
 PROXIMITY_LENGTH = 20.0
 """Decay length of the proximity weight (m)."""
 _VELOCITIES = [STATE_COLUMNS.index(name) for name in ("u", "v", "r")]
@@ -127,9 +130,12 @@ def proximity(d_obs: np.ndarray, length: float = PROXIMITY_LENGTH) -> np.ndarray
     return np.exp(-np.maximum(np.asarray(d_obs, dtype=float), 0.0) / length)
 
 
-def normalise_weights(raw: np.ndarray, floor: float = DEFAULT_FLOOR) -> np.ndarray:
-    """Weights of mean 1 from non-negative raw values, each first raised to at least `floor`
-    times the raw mean so that every state keeps a share; all ones if every raw value is 0."""
+def normalise_weights(raw: np.ndarray, floor: float = DEFAULT_FLOOR, ceiling: float = DEFAULT_CEILING) -> np.ndarray:
+    """Weights of mean 1 from non-negative raw values, each first clipped to [floor, ceiling]
+    times the raw mean (so that every state keeps a share and none dominates); all ones if every
+    raw value is 0."""
+    if not 0 < floor <= 1 <= ceiling:
+        raise ValueError(f"need 0 < floor <= 1 <= ceiling, got floor {floor}, ceiling {ceiling}")
     raw = np.asarray(raw, dtype=float)
     if raw.size == 0:
         return raw.copy()
@@ -138,5 +144,5 @@ def normalise_weights(raw: np.ndarray, floor: float = DEFAULT_FLOOR) -> np.ndarr
     mean = raw.mean()
     if mean <= 0:
         return np.ones_like(raw)
-    floored = np.maximum(raw, floor * mean)
-    return floored / floored.mean()
+    clipped = np.clip(raw, floor * mean, ceiling * mean)
+    return clipped / clipped.mean()

@@ -147,22 +147,40 @@ ProgressCallback = Callable[[DaggerProgress], None]
 
 
 class ModelController:
-    """The fitted models as one policy: states (N, n_states) -> actions (N, n_actions) in [-1, 1]."""
+    """The fitted models as one policy: states (N, n_states) -> actions (N, n_actions) in [-1, 1].
+
+    A dockxai tree is evaluated through its raw-unit node arrays (`raw_tree_()`), any other
+    estimator through `predict`, fed a named frame if it was fitted on one: the controller runs
+    once per simulated second, where the input checks of `predict` would dominate.
+    """
 
     def __init__(self, models: dict[str, Any], state_columns: Sequence[str], action_columns: Sequence[str]) -> None:
         self.models = models
         self.state_columns = list(state_columns)
         self.action_columns = list(action_columns)
+        self._predictors = {key: _predictor(model) for key, model in models.items()}
 
     def raw_predict(self, states: np.ndarray) -> np.ndarray:
         """Unclipped predictions (N, n_actions), as the offline metrics see them."""
-        frame = pd.DataFrame(np.asarray(states, dtype=float), columns=self.state_columns)
-        if "all" in self.models:
-            return np.asarray(self.models["all"].predict(frame), dtype=float).reshape(len(frame), -1)
-        return np.column_stack([np.asarray(self.models[a].predict(frame), dtype=float) for a in self.action_columns])
+        states = np.asarray(states, dtype=float)
+        if "all" in self._predictors:
+            return self._predictors["all"](states).reshape(len(states), -1)
+        return np.column_stack([self._predictors[a](states).reshape(len(states)) for a in self.action_columns])
 
     def __call__(self, states: np.ndarray) -> np.ndarray:
         return np.clip(self.raw_predict(states), -1.0, 1.0)
+
+
+def _predictor(model: Any) -> Callable[[np.ndarray], np.ndarray]:
+    raw_tree = getattr(model, "raw_tree_", None)
+    if callable(raw_tree):
+        tree = raw_tree()
+        return lambda X: np.asarray(tree.predict(X), dtype=float)
+    names = getattr(model, "feature_names_in_", None)
+    if names is not None:
+        columns = list(names)
+        return lambda X: np.asarray(model.predict(pd.DataFrame(X, columns=columns)), dtype=float)
+    return lambda X: np.asarray(model.predict(X), dtype=float)
 
 
 @dataclass
@@ -177,6 +195,8 @@ class Learner:
 
     make: Callable[[str], Any]
     joint: bool = False
+    frames: bool = True
+    """Fit on named frames (the models then record the state and action names) or on arrays."""
     n_jobs: int = 1
     """Models of one iteration fit in parallel over this many processes (joblib)."""
 
@@ -189,7 +209,7 @@ class Learner:
         if weights is not None and not all(has_fit_parameter(e, "sample_weight") for e in estimators.values()):
             resample = weighted_resample(weights, rng)
         arguments = [(estimators[t], train, validation, list(state_columns),
-                      list(action_columns) if t == "all" else t, weights, resample) for t in targets]
+                      list(action_columns) if t == "all" else t, weights, resample, self.frames) for t in targets]
         if self.n_jobs == 1:
             fitted = [_fit_one(*a) for a in arguments]
         else:
@@ -204,21 +224,23 @@ def weighted_resample(weights: np.ndarray, rng: np.random.Generator) -> np.ndarr
 
 
 def _fit_one(estimator: Any, train: pd.DataFrame, validation: pd.DataFrame, state_columns: list[str],
-             target: str | list[str], weights: np.ndarray | None, resample: np.ndarray | None) -> Any:
-    rows = train if resample is None else train.iloc[resample]
-    X, y = rows[state_columns].reset_index(drop=True), rows[target].reset_index(drop=True)
+             target: str | list[str], weights: np.ndarray | None, resample: np.ndarray | None,
+             frames: bool) -> Any:
+    def data(rows: pd.DataFrame) -> tuple[Any, Any]:
+        X, y = rows[state_columns].reset_index(drop=True), rows[target].reset_index(drop=True)
+        return (X, y) if frames else (X.to_numpy(dtype=float), y.to_numpy(dtype=float))
+
     options: dict[str, Any] = {}
     if weights is not None and resample is None:
         options["sample_weight"] = np.asarray(weights, dtype=float)
     if "X_val" in inspect.signature(estimator.fit).parameters and not validation.empty:
-        options.update(X_val=validation[state_columns].reset_index(drop=True),
-                       y_val=validation[target].reset_index(drop=True))
-    return estimator.fit(X, y, **options)
+        options.update(zip(("X_val", "y_val"), data(validation)))
+    return estimator.fit(*data(train if resample is None else train.iloc[resample]), **options)
 
 
-def sklearn_learner(estimator: Any, *, joint: bool = False, n_jobs: int = 1) -> Learner:
+def sklearn_learner(estimator: Any, *, joint: bool = False, frames: bool = True, n_jobs: int = 1) -> Learner:
     """A Learner that clones `estimator` (unfitted, with its parameters) for every target."""
-    return Learner(lambda target: clone(estimator), joint=joint, n_jobs=n_jobs)
+    return Learner(lambda target: clone(estimator), joint=joint, frames=frames, n_jobs=n_jobs)
 
 
 # ---------------------------------------------------------------------------------------------
