@@ -72,8 +72,10 @@ def main() -> None:
     print(f"agent on the {config.validation_episodes} validation starts: {rates(result.expert)}")
     for _, row in result.table.iterrows():
         r2 = " ".join(f"{a} {row[f'test_r2_{a}']:.3f}" for a in ACTION_COLUMNS)
-        seconds = (f"rollout {row.get('rollout_seconds', 0.0) if pd.notna(row.get('rollout_seconds')) else 0.0:5.1f} s "
-                   f"fit {row['fit_seconds']:5.1f} s validate {row['validation_seconds']:5.1f} s")
+        rollout = row["rollout_seconds"] if row["iteration"] > 0 else 0.0
+        weights = row["weight_seconds"] if row["iteration"] > 0 and "weight_seconds" in row else 0.0
+        seconds = (f"rollout {rollout:5.1f} s weights {weights:5.1f} s fit {row['fit_seconds']:5.1f} s "
+                   f"validate {row['validation_seconds']:5.1f} s")
         mark = "  <- kept" if row["kept"] else ""
         print(f"iteration {row['iteration']:2d}: {row['rows']:7d} rows  {rates(row)}{mark}")
         print(f"              test R^2 {r2};  {seconds}")

@@ -358,3 +358,20 @@ def test_selection_rule():
     table["docked"] = 0
     table["mean_time_to_dock"] = math.nan
     assert select_iteration(table) == 2
+
+
+def test_controller_reads_a_dockxai_tree_through_its_raw_arrays():
+    from dockxai.distillation import ModelController
+    from dockxai.trees.ort import OptimalTreeRegressor
+
+    rng = np.random.default_rng(0)
+    X = pd.DataFrame(rng.normal(size=(400, len(STATE_COLUMNS))) * 50, columns=list(STATE_COLUMNS))
+    models = {a: OptimalTreeRegressor(max_depth=2, cp=0.0, n_restarts=1, random_state=0).fit(
+        X, pd.Series(np.tanh(X.iloc[:, k] / 40) + 0.1 * X.iloc[:, 0] / 50, name=a))
+        for k, a in enumerate(ACTION_COLUMNS)}
+    controller = ModelController(models, STATE_COLUMNS, ACTION_COLUMNS)
+    states = rng.normal(size=(50, len(STATE_COLUMNS))) * 80
+    expected = np.column_stack([models[a].predict(pd.DataFrame(states, columns=list(STATE_COLUMNS)))
+                                for a in ACTION_COLUMNS])
+    np.testing.assert_allclose(controller.raw_predict(states), expected, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(controller(states), np.clip(expected, -1, 1))

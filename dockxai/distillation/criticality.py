@@ -25,9 +25,11 @@ is estimated and the other rows take the estimate of the first row of their stre
 shore. It sees the quay but not the berth, and it also rewards states beside the shore where
 the expert is in no danger.
 
-Default: criticality. It is the measure that asks the question VIPER asks (what does a wrong
-action here cost?) in the simulator that defines the outcome, while proximity only guesses the
-answer from one feature. Raw values become weights by `normalise_weights`: clipped between a
+Of the two, criticality is the measure to use when states are weighted: it asks the question
+VIPER asks (what does a wrong action here cost?) of the simulator that defines the outcome,
+while proximity guesses the answer from one feature. Weighting as such stays off by default
+(`DaggerConfig.weighting = "none"`): it costs rollouts, and plain aggregation has not yet been
+shown to gain from it in closed loop. Raw values become weights by `normalise_weights`: clipped between a
 floor (no state drops out of the fit) and a ceiling (no state stands for hundreds), then mean 1.
 """
 

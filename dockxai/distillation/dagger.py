@@ -405,6 +405,7 @@ def _initial_aggregate(initial: pd.DataFrame, states: list[str], actions: list[s
     if initial.groupby("episode")["split"].nunique().max() > 1:
         raise ValueError("an episode of the initial dataset lies in more than one split")
     aggregate = initial.reset_index(drop=True).copy()
+    aggregate["expert_acted"] = True  # the expert drove every initial episode
     aggregate["source"] = AGENT_SOURCE
     return aggregate
 
@@ -438,7 +439,7 @@ def _aggregate_iteration(environment: Environment, expert: Policy, learner: Poli
 def assign_new_splits(n_episodes: int, validation_fraction: float, rng: np.random.Generator) -> np.ndarray:
     """Split of each new episode: a seeded shuffle, round(fraction * n) to validation, the rest train."""
     labels = np.full(n_episodes, "train", dtype=object)
-    labels[rng.permutation(n_episodes)[: int(round(validation_fraction * n_episodes))]] = "validation"
+    labels[rng.permutation(n_episodes)[: round(validation_fraction * n_episodes)]] = "validation"
     return labels
 
 
