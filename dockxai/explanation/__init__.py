@@ -1,0 +1,35 @@
+"""Why did the model do that, here? One decision of a fitted tree at one raw state, explained.
+
+    from dockxai.explanation import explain_state, render_text, background_sample
+    explanation = explain_state(model, state, background=background_sample(train_states, 100),
+                                agent=load_policy().policy.act, label="ort:f3:3")
+    print(render_text(explanation))        # or json.dumps(explanation.to_dict())
+
+For every action the model drives: the path of splits (raw units), the leaf's formula split into
+terms that sum with the intercept to the prediction, thesis eq. 2.29's importances, exact
+interventional Shapley values against the background (they sum to the prediction minus the mean
+background prediction, and cover constant and nonlinear leaves), and the agent's action beside it.
+Models: LMT, ORT (and DAgger trees, which are LMTs or ORTs), NNRT, or anything implementing
+`ExplainableModel` (see `register_explainer`).
+"""
+
+from dockxai.explanation.explain import Agent, eq_229_importance, explain_state, parse_state
+from dockxai.explanation.models import (
+    ExplainableModel, HingeTree, LinearLeafTree, LocalModel, as_explainable, raw_splits, raw_tree, register_explainer,
+)
+from dockxai.explanation.render import describe_step, render_text
+from dockxai.explanation.results import (
+    STATE_UNITS, ActionExplanation, AxisSplit, HyperplaneSplit, LeafModel, PathStep, ShapleyAttribution,
+    StateExplanation, Term, unit_of,
+)
+from dockxai.explanation.shapley import ShapleyValues, background_sample, coalition_masks, exact_shapley, shapley_matrix
+
+__all__ = [
+    "Agent", "eq_229_importance", "explain_state", "parse_state",
+    "ExplainableModel", "HingeTree", "LinearLeafTree", "LocalModel", "as_explainable", "raw_splits", "raw_tree",
+    "register_explainer",
+    "describe_step", "render_text",
+    "STATE_UNITS", "ActionExplanation", "AxisSplit", "HyperplaneSplit", "LeafModel", "PathStep",
+    "ShapleyAttribution", "StateExplanation", "Term", "unit_of",
+    "ShapleyValues", "background_sample", "coalition_masks", "exact_shapley", "shapley_matrix",
+]

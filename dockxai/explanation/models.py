@@ -1,0 +1,286 @@
+"""Fitted models seen through one small interface: predict, and the local model at one state.
+
+`ExplainableModel` is the protocol the explainer reads. Adapters wrap the tree learners without
+importing them (they are recognised by `model_kind` and duck typing):
+
+- `LinearLeafTree` for trees with univariate splits and linear leaves (LMT, ORT, and DAgger
+  trees, which are ORTs or LMTs), read from the tree in raw units;
+- `HingeTree` for NNRT: hyperplane splits and eq. 2.33's hinge-product leaves.
+
+Another model family (e.g. symbolic regression) plugs in either by implementing
+`ExplainableModel` itself or by `register_explainer(kind, factory)`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from dockxai import ACTION_COLUMNS, STATE_COLUMNS
+from dockxai.explanation.results import AxisSplit, HyperplaneSplit, LeafModel, PathStep, Term
+from dockxai.trees.structure import LEAF, TreeArrays
+
+
+@dataclass(frozen=True)
+class LocalModel:
+    """What a model does at one state for one output.
+
+    `path`: the decisions from the root to the leaf (empty for a model without splits).
+    `leaf`: the formula that answers there, split into additive terms.
+    `gradient`: d prediction / d state (raw units) at the state, or None if the model has none;
+    for a linear leaf it is the leaf's coefficients. `importance_basis` names it for readers.
+    """
+
+    path: tuple[PathStep, ...]
+    leaf: LeafModel
+    gradient: np.ndarray | None
+    importance_basis: str
+
+
+@runtime_checkable
+class ExplainableModel(Protocol):
+    """A fitted model that the explainer can read.
+
+    `predict` maps raw states (n, n_features) to the model's outputs (n, n_outputs), unclipped;
+    `local_model` gives the path, leaf and gradient at one state (n_features,) for output k.
+    """
+
+    kind: str
+    feature_names: tuple[str, ...]
+    output_names: tuple[str, ...]
+
+    def predict(self, states: np.ndarray) -> np.ndarray: ...
+
+    def local_model(self, state: np.ndarray, output: int) -> LocalModel: ...
+
+
+def raw_tree(estimator: Any) -> TreeArrays:
+    """The estimator's tree in raw input units: `raw_tree()`, else the older `raw_tree_`
+    (a method or an attribute)."""
+    for name in ("raw_tree", "raw_tree_"):
+        found = getattr(estimator, name, None)
+        if found is None:
+            continue
+        tree = found() if callable(found) else found
+        if isinstance(tree, TreeArrays):
+            return tree
+    raise TypeError(f"{type(estimator).__name__} has no raw_tree() giving TreeArrays; "
+                    "it is not a tree with univariate splits")
+
+
+def raw_splits(estimator: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(weights (K, d), offsets (K,)) of an NNRT's hyperplanes in raw units: `raw_splits()`,
+    else the older `raw_splits_()`."""
+    for name in ("raw_splits", "raw_splits_"):
+        found = getattr(estimator, name, None)
+        if callable(found):
+            weights, offsets = found()
+            return np.asarray(weights, dtype=np.float64), np.asarray(offsets, dtype=np.float64)
+    raise TypeError(f"{type(estimator).__name__} has no raw_splits(); it is not an NNRT")
+
+
+def _feature_names(estimator: Any, n_features: int) -> tuple[str, ...]:
+    names = getattr(estimator, "feature_names_in_", None)
+    if names is not None:
+        return tuple(str(name) for name in names)
+    if n_features == len(STATE_COLUMNS):
+        return STATE_COLUMNS
+    return tuple(f"x{j}" for j in range(n_features))
+
+
+def _output_names(estimator: Any, n_outputs: int, action: str | None) -> tuple[str, ...]:
+    stored = getattr(estimator, "output_names_", None)
+    if stored is not None and len(stored) == n_outputs:
+        names = tuple(str(name) for name in stored)
+    elif n_outputs == len(ACTION_COLUMNS):
+        names = ACTION_COLUMNS
+    elif n_outputs == 1 and action is not None:
+        names = (action,)
+    else:
+        raise ValueError(f"{type(estimator).__name__} predicts {n_outputs} unnamed output(s); "
+                         "pass action= to name the action it drives")
+    if n_outputs == 1 and action is not None and names != (action,):
+        raise ValueError(f"the model was fitted on {names[0]!r}, not {action!r}; pass the action it drives")
+    return names
+
+
+class LinearLeafTree:
+    """A tree with univariate splits and a linear model per leaf (LMT, ORT, DAgger), in raw units.
+
+    Predictions are the raw-unit tree's, as a controller driven by the model computes them.
+    """
+
+    def __init__(self, estimator: Any, *, action: str | None = None, kind: str | None = None) -> None:
+        self.estimator = estimator
+        self.tree = raw_tree(estimator)
+        self.kind = kind or str(getattr(estimator, "model_kind", "tree"))
+        self.feature_names = _feature_names(estimator, self.tree.n_features)
+        self.output_names = _output_names(estimator, self.tree.n_outputs, action)
+
+    def predict(self, states: np.ndarray) -> np.ndarray:
+        """(n, n_outputs) leaf models at raw states (n, n_features)."""
+        return self.tree.predict(states)
+
+    def local_model(self, state: np.ndarray, output: int) -> LocalModel:
+        tree, state = self.tree, np.asarray(state, dtype=np.float64)
+        path: list[PathStep] = []
+        node = 0
+        while tree.children_left[node] != LEAF:
+            feature = int(tree.feature[node])
+            went_left = bool(state[feature] <= tree.threshold[node])  # NaN goes right, as in apply
+            child = int(tree.children_left[node] if went_left else tree.children_right[node])
+            path.append(AxisSplit(node=node, feature=self.feature_names[feature], threshold=float(tree.threshold[node]),
+                                  value=float(state[feature]), went_left=went_left, next_node=child,
+                                  n_samples=int(tree.n_node_samples[node])))
+            node = child
+        coef = tree.coef[node, output]
+        terms = tuple(Term(label=name, coefficient=float(c), factor=float(v), value=float(c * v), feature=name)
+                      for name, c, v in zip(self.feature_names, coef, state))
+        leaf = LeafModel(form="linear", intercept=float(tree.intercept[node, output]), terms=terms, node=node,
+                         n_samples=int(tree.n_node_samples[node]))
+        return LocalModel(tuple(path), leaf, coef.copy(), "leaf coefficients (raw units)")
+
+
+class HingeTree:
+    """An NNRT: hyperplane splits on min-max scaled states, leaf `g = f_0 + sum_i f_i prod_{l<=i} |h_l|`.
+
+    Nodes are numbered as in the model, in heap order (the children of node k are 2k + 1 and
+    2k + 2; leaf p is node 2^D - 1 + p); h_l is the scaled signed distance at the l-th node of the
+    path. Predictions are the estimator's own.
+    """
+
+    def __init__(self, estimator: Any, *, action: str | None = None, kind: str | None = None) -> None:
+        self.estimator = estimator
+        self.kind = kind or str(getattr(estimator, "model_kind", "nnrt"))
+        self.depth = int(estimator.max_depth)
+        self.input_min = np.asarray(estimator.input_min_, dtype=np.float64)
+        self.input_range = np.asarray(estimator.input_range_, dtype=np.float64)
+        self.weights = np.asarray(estimator.split_weights_, dtype=np.float64)
+        self.offsets = np.asarray(estimator.split_offsets_, dtype=np.float64)
+        self.leaf_intercept = np.asarray(estimator.leaf_intercept_, dtype=np.float64)
+        self.leaf_coef = np.asarray(estimator.leaf_coef_, dtype=np.float64)
+        self.raw_weights, self.raw_offsets = raw_splits(estimator)
+        self.feature_names = _feature_names(estimator, self.input_min.shape[0])
+        self.output_names = _output_names(estimator, 1, action)
+
+    def predict(self, states: np.ndarray) -> np.ndarray:
+        """(n, 1) the estimator's predictions at raw states (n, n_features)."""
+        states = np.asarray(states, dtype=np.float64)
+        names = getattr(self.estimator, "feature_names_in_", None)
+        if names is not None:
+            import pandas as pd  # only to pass the column names the estimator was fitted with
+
+            states = pd.DataFrame(states, columns=list(names))
+        return np.asarray(self.estimator.predict(states), dtype=np.float64).reshape(-1, 1)
+
+    def local_model(self, state: np.ndarray, output: int) -> LocalModel:
+        if output != 0:
+            raise IndexError(f"an NNRT has one output, got output {output}")
+        state = np.asarray(state, dtype=np.float64)
+        distances = self.weights @ ((state - self.input_min) / self.input_range) - self.offsets
+        path: list[PathStep] = []
+        nodes: list[int] = []
+        node = 0
+        for _ in range(self.depth):
+            went_left = bool(distances[node] < 0)
+            child = 2 * node + 1 + (0 if went_left else 1)
+            path.append(HyperplaneSplit(
+                node=node, feature_names=self.feature_names, weights=tuple(self.raw_weights[node].tolist()),
+                offset=float(self.raw_offsets[node]), projection=float(self.raw_weights[node] @ state),
+                distance=float(distances[node]), went_left=went_left, next_node=child))
+            nodes.append(node)
+            node = child
+        leaf = node - (2**self.depth - 1)
+        hinge = np.abs(distances[nodes])
+        products = np.cumprod(hinge)
+        terms = []
+        for i in range(self.depth):
+            label = " ".join(f"|h{n}|" for n in nodes[: i + 1])
+            coefficient = float(self.leaf_coef[leaf, i])
+            terms.append(Term(label=label, coefficient=coefficient, factor=float(products[i]),
+                              value=coefficient * float(products[i])))
+        model = LeafModel(form="hinge", intercept=float(self.leaf_intercept[leaf]), terms=tuple(terms), node=node)
+        return LocalModel(tuple(path), model, self._gradient(distances, nodes, leaf),
+                          "leaf formula's gradient (raw units)")
+
+    def _gradient(self, distances: np.ndarray, nodes: list[int], leaf: int) -> np.ndarray:
+        """d g / d x (raw units) of the leaf's formula at the state, by the product rule.
+
+        d|h_l|/dx = sign(h_l) a_l / range; at h_l = 0 (on a hyperplane) the sign is taken as 0.
+        """
+        h = distances[nodes]
+        slopes = np.sign(h)[:, None] * self.weights[nodes] / self.input_range  # (D, d)
+        gradient = np.zeros(self.input_min.shape[0])
+        for i in range(self.depth):
+            for k in range(i + 1):
+                others = math.prod(abs(h[l]) for l in range(i + 1) if l != k)
+                gradient += self.leaf_coef[leaf, i] * others * slopes[k]
+        return gradient
+
+
+ExplainerFactory = Callable[..., ExplainableModel]
+"""Builds an ExplainableModel from an estimator: factory(estimator, action=..., kind=...)."""
+
+_FACTORIES: dict[str, ExplainerFactory] = {"lmt": LinearLeafTree, "ort": LinearLeafTree, "nnrt": HingeTree}
+
+
+def register_explainer(kind: str, factory: ExplainerFactory) -> None:
+    """Let `as_explainable` wrap estimators whose `model_kind` is `kind` with `factory`."""
+    _FACTORIES[kind] = factory
+
+
+def as_explainable(model: Any, *, action: str | None = None) -> ExplainableModel:
+    """The model as an ExplainableModel.
+
+    An ExplainableModel is returned as it is; an estimator is wrapped by the factory registered
+    for its `model_kind`, else by shape (a `raw_tree()`: LinearLeafTree; `raw_splits()`:
+    HingeTree). `action` names the action of a single-output model fitted on unnamed targets;
+    for a multi-output model (the LMT) it keeps only that action.
+    """
+    if isinstance(model, ExplainableModel):
+        explainable = model
+    else:
+        kind = getattr(model, "model_kind", None)
+        if kind in _FACTORIES:
+            factory = _FACTORIES[kind]
+        elif any(hasattr(model, name) for name in ("raw_tree", "raw_tree_")):
+            factory = LinearLeafTree
+        elif any(hasattr(model, name) for name in ("raw_splits", "raw_splits_")):
+            factory = HingeTree
+        else:
+            raise TypeError(f"cannot explain a {type(model).__name__}: it is no tree dockxai knows and does not "
+                            "implement dockxai.explanation.ExplainableModel; register_explainer() its kind")
+        single = action if _n_outputs(model) == 1 else None
+        explainable = factory(model, action=single, kind=kind)
+    if action is not None and len(explainable.output_names) > 1:
+        return _OneOutput(explainable, action)
+    return explainable
+
+
+def _n_outputs(estimator: Any) -> int:
+    return int(getattr(estimator, "n_outputs_", 1))
+
+
+class _OneOutput:
+    """One output of a multi-output ExplainableModel, as a model of its own."""
+
+    def __init__(self, inner: ExplainableModel, action: str) -> None:
+        if action not in inner.output_names:
+            raise ValueError(f"the model drives {', '.join(inner.output_names)}, not {action!r}")
+        self.inner = inner
+        self.column = inner.output_names.index(action)
+        self.kind = inner.kind
+        self.feature_names = inner.feature_names
+        self.output_names = (action,)
+
+    def predict(self, states: np.ndarray) -> np.ndarray:
+        return self.inner.predict(states)[:, [self.column]]
+
+    def local_model(self, state: np.ndarray, output: int) -> LocalModel:
+        if output != 0:
+            raise IndexError(f"this model has one output, got output {output}")
+        return self.inner.local_model(state, self.column)
