@@ -13,23 +13,71 @@ Models: LMT, ORT (and DAgger trees, which are LMTs or ORTs), NNRT, or anything i
 `ExplainableModel` (see `register_explainer`).
 """
 
-from dockxai.explanation.explain import Agent, eq_229_importance, explain_state, parse_state
+from dockxai.explanation.explain import (
+    Agent,
+    eq_229_importance,
+    explain_state,
+    parse_state,
+)
 from dockxai.explanation.models import (
-    ExplainableModel, HingeTree, LinearLeafTree, LocalModel, as_explainable, raw_splits, raw_tree, register_explainer,
+    ExplainableModel,
+    HingeTree,
+    LinearLeafTree,
+    LocalModel,
+    as_explainable,
+    raw_splits,
+    raw_tree,
+    register_explainer,
 )
 from dockxai.explanation.render import describe_step, render_text
 from dockxai.explanation.results import (
-    STATE_UNITS, ActionExplanation, AxisSplit, HyperplaneSplit, LeafModel, PathStep, ShapleyAttribution,
-    StateExplanation, Term, unit_of,
+    STATE_UNITS,
+    ActionExplanation,
+    AxisSplit,
+    HyperplaneSplit,
+    LeafModel,
+    PathStep,
+    ShapleyAttribution,
+    StateExplanation,
+    Term,
+    unit_of,
 )
-from dockxai.explanation.shapley import ShapleyValues, background_sample, coalition_masks, exact_shapley, shapley_matrix
+from dockxai.explanation.shapley import (
+    ShapleyValues,
+    background_sample,
+    coalition_masks,
+    exact_shapley,
+    shapley_from_coalition_values,
+)
 
 __all__ = [
-    "Agent", "eq_229_importance", "explain_state", "parse_state",
-    "ExplainableModel", "HingeTree", "LinearLeafTree", "LocalModel", "as_explainable", "raw_splits", "raw_tree",
+    "STATE_UNITS",
+    "ActionExplanation",
+    "Agent",
+    "AxisSplit",
+    "ExplainableModel",
+    "HingeTree",
+    "HyperplaneSplit",
+    "LeafModel",
+    "LinearLeafTree",
+    "LocalModel",
+    "PathStep",
+    "ShapleyAttribution",
+    "ShapleyValues",
+    "StateExplanation",
+    "Term",
+    "as_explainable",
+    "background_sample",
+    "coalition_masks",
+    "describe_step",
+    "eq_229_importance",
+    "exact_shapley",
+    "explain_state",
+    "parse_state",
+    "raw_splits",
+    "raw_tree",
     "register_explainer",
-    "describe_step", "render_text",
-    "STATE_UNITS", "ActionExplanation", "AxisSplit", "HyperplaneSplit", "LeafModel", "PathStep",
-    "ShapleyAttribution", "StateExplanation", "Term", "unit_of",
-    "ShapleyValues", "background_sample", "coalition_masks", "exact_shapley", "shapley_matrix",
+    "render_text",
+    "shapley_from_coalition_values",
+    "unit_of",
 ]

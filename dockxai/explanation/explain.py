@@ -11,7 +11,11 @@ import numpy as np
 
 from dockxai import ACTION_COLUMNS
 from dockxai.explanation.models import ExplainableModel, as_explainable
-from dockxai.explanation.results import ActionExplanation, ShapleyAttribution, StateExplanation
+from dockxai.explanation.results import (
+    ActionExplanation,
+    ShapleyAttribution,
+    StateExplanation,
+)
 from dockxai.explanation.shapley import DEFAULT_MAX_ROWS, exact_shapley
 
 Agent = Callable[[np.ndarray], np.ndarray]
@@ -46,11 +50,12 @@ def explain_state(
     """Explain `model` at one raw `state` for every action it drives (or just `actions`).
 
     model: a fitted LMT, ORT or NNRT estimator (a DAgger tree is one of these), or anything
-        `as_explainable` accepts.
+        `as_explainable` accepts; pass `as_explainable(model)` when explaining many states, so
+        that the raw-unit tree is built once.
     state: the raw state, (n_features,) in the model's feature order or a mapping name -> value.
     background: raw states (n, n_features), e.g. `background_sample` of the training split; with
-        it each action gets exact Shapley values (one batched predict of 2^d * n rows for all
-        actions at once). None skips them.
+        it each action gets exact Shapley values of the model's (unclipped) prediction, one
+        batched predict of 2^d * n rows for all actions at once. None skips them.
     agent: states -> actions in `agent_actions` order; gives each action's agent value.
     label: the model's name in the output, e.g. "ort:f3:3" (default: its kind).
     One action in `actions` also names the action of a single-output model fitted on unnamed

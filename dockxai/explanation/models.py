@@ -19,9 +19,16 @@ from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+import pandas as pd
 
 from dockxai import ACTION_COLUMNS, STATE_COLUMNS
-from dockxai.explanation.results import AxisSplit, HyperplaneSplit, LeafModel, PathStep, Term
+from dockxai.explanation.results import (
+    AxisSplit,
+    HyperplaneSplit,
+    LeafModel,
+    PathStep,
+    Term,
+)
 from dockxai.trees.structure import LEAF, TreeArrays
 
 
@@ -171,9 +178,7 @@ class HingeTree:
         """(n, 1) the estimator's predictions at raw states (n, n_features)."""
         states = np.asarray(states, dtype=np.float64)
         names = getattr(self.estimator, "feature_names_in_", None)
-        if names is not None:
-            import pandas as pd  # only to pass the column names the estimator was fitted with
-
+        if names is not None:  # the estimator warns about rows without the names it was fitted with
             states = pd.DataFrame(states, columns=list(names))
         return np.asarray(self.estimator.predict(states), dtype=np.float64).reshape(-1, 1)
 

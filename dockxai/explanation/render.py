@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import math
-import textwrap
 from collections.abc import Sequence
 
 from dockxai.explanation.results import (
-    ActionExplanation, AxisSplit, HyperplaneSplit, PathStep, StateExplanation, unit_of,
+    ActionExplanation,
+    AxisSplit,
+    HyperplaneSplit,
+    PathStep,
+    StateExplanation,
+    unit_of,
 )
 
 WIDTH = 100
@@ -75,9 +79,11 @@ def _action_lines(explanation: ActionExplanation, precision: int) -> list[str]:
 
 
 def _path_lines(explanation: ActionExplanation, precision: int) -> list[str]:
-    path = explanation.path
+    path, leaf = explanation.path, explanation.leaf
+    samples = f" ({leaf.n_samples} training samples)" if leaf.n_samples is not None else ""
     if not path:
-        return ["  no splits: one formula answers everywhere"]
+        where = f"the root is leaf {leaf.node}{samples}" if leaf.node is not None else "one formula answers everywhere"
+        return [f"  no splits: {where}"]
     kinds = {type(step) for step in path}
     what = "hyperplane" if kinds == {HyperplaneSplit} else "split"
     header = f"  path, {len(path)} {what}{'s' if len(path) > 1 else ''}"
@@ -87,9 +93,7 @@ def _path_lines(explanation: ActionExplanation, precision: int) -> list[str]:
     width = max(len(str(step.node)) for step in path)
     for step in path:
         lines += _wrapped(f"    node {step.node:>{width}}  ", _step_tokens(step, precision))
-    leaf = explanation.leaf
     if leaf.node is not None:
-        samples = f" ({leaf.n_samples} training samples)" if leaf.n_samples is not None else ""
         lines.append(f"    leaf {leaf.node}{samples}")
     return lines
 

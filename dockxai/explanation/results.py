@@ -205,7 +205,8 @@ class ActionExplanation:
             "agent_action": json_number(self.agent_action), "difference": json_number(self.difference),
             "path": [step.to_dict() for step in self.path],
             "leaf": self.leaf.to_dict(),
-            "importance": None if self.importance is None else {n: json_number(v) for n, v in zip(names, self.importance)},
+            "importance": (None if self.importance is None
+                           else {n: json_number(v) for n, v in zip(names, self.importance)}),
             "importance_basis": self.importance_basis,
             "shapley": None if self.shapley is None else self.shapley.to_dict(names),
         }

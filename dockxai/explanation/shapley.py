@@ -9,7 +9,7 @@ to the state's values and the others to each background row's. Feature j's Shapl
 so that `sum_j phi_j = v(all) - v(none) = f(x) - mean_b f(b)` (efficiency), a feature the model
 never reads gets 0 (dummy), and features the model and background treat alike get equal values
 (symmetry). With d = 9 states there are 512 coalitions: all 512 x n_background hybrid rows go
-through one batched predict, and the values are one matrix product of the coalition values.
+through one batched predict; the values are then weighted sums of the 512 coalition values.
 """
 
 from __future__ import annotations
@@ -39,18 +39,26 @@ def coalition_masks(n_features: int) -> np.ndarray:
     return ((codes[:, None] >> np.arange(n_features)) & 1).astype(bool)
 
 
-def shapley_matrix(n_features: int) -> np.ndarray:
-    """(d, 2^d) weights W with phi = W @ v for the coalition values v (ordered as `coalition_masks`).
+def shapley_from_coalition_values(coalition_values: np.ndarray) -> np.ndarray:
+    """(d, n_outputs) Shapley values from v (2^d, n_outputs), ordered as `coalition_masks`.
 
-    W[j, S] = w(|S| - 1) if j is in S, else -w(|S|), with w(k) = k! (d - k - 1)! / d!.
+    Each value is a weighted sum of the differences v(S + j) - v(S), taken before weighting so
+    that a feature the model never reads gets exactly 0 (its differences are all exactly 0).
     """
-    masks = coalition_masks(n_features)
-    size = masks.sum(axis=1)
+    coalition_values = np.asarray(coalition_values, dtype=np.float64).reshape(coalition_values.shape[0], -1)
+    n_features = coalition_values.shape[0].bit_length() - 1
+    if coalition_values.shape[0] != 2**n_features or n_features < 1:
+        raise ValueError(f"need 2^d coalition values, got {coalition_values.shape[0]}")
+    codes = np.arange(2**n_features)
+    size = np.array([int(code).bit_count() for code in codes])
     weight = np.array([math.factorial(k) * math.factorial(n_features - k - 1) / math.factorial(n_features)
-                       for k in range(n_features)] + [0.0])
-    inside = weight[np.maximum(size - 1, 0)]
-    outside = weight[size]
-    return np.where(masks, inside[:, None], -outside[:, None]).T
+                       for k in range(n_features)])
+    values = np.empty((n_features, coalition_values.shape[1]))
+    for j in range(n_features):
+        without = codes[(codes >> j) & 1 == 0]
+        differences = coalition_values[without | (1 << j)] - coalition_values[without]
+        values[j] = weight[size[without]] @ differences
+    return values
 
 
 @dataclass(frozen=True)
@@ -94,7 +102,7 @@ def exact_shapley(
         predicted = np.asarray(predict(rows), dtype=np.float64).reshape(block.shape[0], n_background, -1)
         blocks.append(predicted.mean(axis=1))
     coalition_values = np.concatenate(blocks)  # (2^d, n_outputs)
-    values = (shapley_matrix(state.shape[0]) @ coalition_values).T
+    values = shapley_from_coalition_values(coalition_values).T
     return ShapleyValues(values=values, base_value=coalition_values[0], prediction=coalition_values[-1],
                          n_background=n_background)
 
