@@ -397,6 +397,30 @@ def test_agent_action_and_difference(models, data):
     assert explain_state(models["ort"], state).actions[0].difference is None
 
 
+@pytest.mark.parametrize("label", ["lmt", "ort", "nnrt1", "nnrt2"])
+def test_a_model_read_back_from_its_payload_explains_the_same(models, data, label):
+    model = models[label]
+    loaded = type(model).from_payload(json.loads(json.dumps(model.to_payload())))
+    first = explain_state(model, data[2][5], background=data[3]).to_dict()
+    assert_same_document(explain_state(loaded, data[2][5], background=data[3]).to_dict(), first)
+
+
+def assert_same_document(found, expected):
+    """Equal JSON documents, floats to 1e-12 (a reloaded NNRT's raw_splits() round differently)."""
+    if isinstance(expected, dict):
+        assert isinstance(found, dict) and list(found) == list(expected)
+        for key in expected:
+            assert_same_document(found[key], expected[key])
+    elif isinstance(expected, list):
+        assert isinstance(found, list) and len(found) == len(expected)
+        for f, e in zip(found, expected):
+            assert_same_document(f, e)
+    elif isinstance(expected, float):
+        assert found == pytest.approx(expected, rel=1e-12, abs=1e-15)
+    else:
+        assert found == expected
+
+
 @pytest.mark.parametrize("label", ["lmt", "ort", "nnrt2"])
 def test_to_dict_is_plain_json_with_every_part(models, data, label):
     explanation = explain_state(models[label], data[2][1], background=data[3], agent=Agent(), label=label)

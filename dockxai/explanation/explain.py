@@ -138,7 +138,7 @@ def _state_vector(state: np.ndarray | Mapping[str, float], names: Sequence[str])
                 problems.append(f"unknown {', '.join(map(str, unknown))}")
             raise ValueError(f"state has {'; '.join(problems)}; give every one of {', '.join(names)}")
         state = np.array([float(state[n]) for n in names])
-    vector = np.asarray(state, dtype=np.float64)
+    vector = np.array(state, dtype=np.float64)  # an owned, writable copy (torch agents warn on read-only rows)
     if vector.shape != (len(names),):
         raise ValueError(f"state must hold {len(names)} values ({', '.join(names)}), got shape {vector.shape}")
     if not np.all(np.isfinite(vector)):

@@ -164,13 +164,15 @@ class HingeTree:
         self.estimator = estimator
         self.kind = kind or str(getattr(estimator, "model_kind", "nnrt"))
         self.depth = int(estimator.max_depth)
-        self.input_min = np.asarray(estimator.input_min_, dtype=np.float64)
-        self.input_range = np.asarray(estimator.input_range_, dtype=np.float64)
-        self.weights = np.asarray(estimator.split_weights_, dtype=np.float64)
-        self.offsets = np.asarray(estimator.split_offsets_, dtype=np.float64)
-        self.leaf_intercept = np.asarray(estimator.leaf_intercept_, dtype=np.float64)
-        self.leaf_coef = np.asarray(estimator.leaf_coef_, dtype=np.float64)
-        self.raw_weights, self.raw_offsets = raw_splits(estimator)
+        # Contiguous copies: a fitted and a reloaded model hold the same numbers in different
+        # memory layouts, and matrix products round differently by layout.
+        self.input_min = np.ascontiguousarray(estimator.input_min_, dtype=np.float64)
+        self.input_range = np.ascontiguousarray(estimator.input_range_, dtype=np.float64)
+        self.weights = np.ascontiguousarray(estimator.split_weights_, dtype=np.float64)
+        self.offsets = np.ascontiguousarray(estimator.split_offsets_, dtype=np.float64)
+        self.leaf_intercept = np.ascontiguousarray(estimator.leaf_intercept_, dtype=np.float64)
+        self.leaf_coef = np.ascontiguousarray(estimator.leaf_coef_, dtype=np.float64)
+        self.raw_weights, self.raw_offsets = (np.ascontiguousarray(a) for a in raw_splits(estimator))
         self.feature_names = _feature_names(estimator, self.input_min.shape[0])
         self.output_names = _output_names(estimator, 1, action)
 
