@@ -60,6 +60,10 @@ class SymbolicRegressor(RegressorMixin, BaseEstimator):
         included): the number that fixes the run time, in proportion to the rows.
     optimizer_iterations : int, default=3
         Levenberg-Marquardt iterations on each new tree's constants.
+    max_samples : int or None, default=10_000
+        Training rows the engine searches on: a seeded random subset when there are more (None:
+        all). Its time per evaluation grows with the rows; the front is still chosen and scored on
+        every training row.
     best_tolerance : float, default=0.001
         `best_` is the shortest front member whose validation R^2 (training R^2 without
         validation data) lies within this of the front's highest.
@@ -83,8 +87,8 @@ class SymbolicRegressor(RegressorMixin, BaseEstimator):
     best_ : Expression
         `front_[best_index_]`; `predict` uses it.
     engine_ : dict
-        Provenance: engine name, version and build, seed, generations and evaluations used, and
-        the engine parameters.
+        Provenance: engine name, version and build, seed, rows searched, generations and
+        evaluations used, and the engine parameters.
     n_features_in_, feature_names_in_
         As in scikit-learn. Without a DataFrame the expression's variables are named x0, x1, ...
     """
@@ -97,6 +101,7 @@ class SymbolicRegressor(RegressorMixin, BaseEstimator):
         "generations": [Interval(Integral, 1, None, closed="left")],
         "max_evaluations": [Interval(Integral, 1, None, closed="left")],
         "optimizer_iterations": [Interval(Integral, 0, None, closed="left")],
+        "max_samples": [Interval(Integral, 2, None, closed="left"), None],
         "best_tolerance": [Interval(Real, 0, None, closed="left")],
         "simplify": ["boolean"],
         "n_threads": [Interval(Integral, 1, None, closed="left")],
@@ -113,6 +118,7 @@ class SymbolicRegressor(RegressorMixin, BaseEstimator):
         generations: int = 1000,
         max_evaluations: int = 100_000,
         optimizer_iterations: int = 3,
+        max_samples: int | None = 10_000,
         best_tolerance: float = 0.001,
         simplify: bool = True,
         n_threads: int = 1,
@@ -125,6 +131,7 @@ class SymbolicRegressor(RegressorMixin, BaseEstimator):
         self.generations = generations
         self.max_evaluations = max_evaluations
         self.optimizer_iterations = optimizer_iterations
+        self.max_samples = max_samples
         self.best_tolerance = best_tolerance
         self.simplify = simplify
         self.n_threads = n_threads
@@ -146,10 +153,13 @@ class SymbolicRegressor(RegressorMixin, BaseEstimator):
         names = tuple(str(name) for name in getattr(self, "feature_names_in_", [f"x{i}" for i in range(X.shape[1])]))
         seed = self._seed()
         engine = self._engine(seed)
+        rows = np.arange(X.shape[0])
+        if self.max_samples is not None and self.max_samples < X.shape[0]:
+            rows = np.sort(np.random.default_rng(seed).choice(X.shape[0], self.max_samples, replace=False))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # "model contains no variables" for constants
-            # Fresh writable C arrays: the engine's bindings refuse read-only views (pandas hands those out).
-            engine.fit(np.array(X, order="C"), np.array(y, order="C"))
+            # Fresh writable C arrays (fancy indexing copies): the engine's bindings refuse read-only views.
+            engine.fit(X[rows], y[rows])
         columns = {variable_hash: column for column, variable_hash in enumerate(engine.variables_)}
         candidates = []
         for member in engine.pareto_front_:
@@ -166,6 +176,7 @@ class SymbolicRegressor(RegressorMixin, BaseEstimator):
         self.best_index_ = choose_best(self.front_metrics_[column].to_numpy(), self.best_tolerance)
         self.best_ = self.front_[self.best_index_]
         self.engine_ = self._provenance(engine, seed)
+        self.engine_["rows"] = int(rows.size)
         return self
 
     def predict(self, X: Any) -> np.ndarray:
