@@ -7,7 +7,7 @@ Parts (run one at a time; each prints its figures):
              the same number of evaluations (20,000): Operon on seeds 0-2, gplearn (ten times
              slower per evaluation) on seed 0; then Operon with 50,000 evaluations on seeds 0-2.
     f3       both engines on action f3 of the docking data with about the same CPU time (~60 s):
-             Operon 120,000 evaluations on 10,000 training rows, gplearn 1000 x 15 on the same rows.
+             Operon 120,000 evaluations on 10,000 training rows, gplearn 1000 x 22 on the same rows.
     budget   Operon on f3 at 30k / 60k / 120k evaluations: time and test R^2, then R^2 by length
              of the 120k front (validation and test).
 
@@ -41,6 +41,7 @@ ACTION = "f3"
 ROWS = 10_000
 F3_EVALUATIONS = 120_000
 KNOWN_EVALUATIONS = 20_000
+GPLEARN_F3_GENERATIONS = 22  # about the CPU time of Operon's 120,000 evaluations
 
 
 def _exp(x: np.ndarray) -> np.ndarray:
@@ -136,8 +137,9 @@ def part_f3(data_dir: Path) -> None:
     rows.append(row("pyoperon", F3_EVALUATIONS, 0, wall, cpu, regression_r2(parts["test"], model.predict),
                     model.best_.length, str(model.best_)))
     X, y = subsample(*parts["train"], ROWS)
-    peer, wall, cpu = timed(lambda: gplearn(15, 0, list(X.columns)).fit(X, y))
-    rows.append(row("gplearn", 15_000, 0, wall, cpu, regression_r2(parts["test"], peer.predict),
+    with np.errstate(all="ignore"):  # gplearn's protected division still overflows on the way
+        peer, wall, cpu = timed(lambda: gplearn(GPLEARN_F3_GENERATIONS, 0, list(X.columns)).fit(X, y))
+    rows.append(row("gplearn", GPLEARN_F3_GENERATIONS * 1000, 0, wall, cpu, regression_r2(parts["test"], peer.predict),
                     peer._program.length_, str(peer._program)))
     print_table(rows)
 

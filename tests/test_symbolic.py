@@ -249,14 +249,14 @@ def test_expression_reads_like_a_fitted_estimator():
 _POWERS_OF_TWO = st.sampled_from([0.25, 0.5, 1.0, 2.0, 4.0, -0.25, -0.5, -1.0, -2.0, -4.0])
 
 
-def _trees(constants: st.SearchStrategy) -> st.SearchStrategy:
+def _trees(constants: st.SearchStrategy, operators=("add", "sub", "mul", "div"),
+           functions=("square", "tanh", "exp", "abs", "sqrt")) -> st.SearchStrategy:
     variables = st.sampled_from(NAMES).map(lambda name: [("var", name)])
     leaves = st.one_of(constants.map(lambda value: [("const", value)]), variables, variables)
 
     def extend(children):
-        unary = st.tuples(st.sampled_from(["square", "tanh", "exp", "abs", "sqrt"]), children).map(
-            lambda pair: pair[1] + [(pair[0],)])
-        binary = st.tuples(st.sampled_from(["add", "sub", "mul", "div"]), children, children).map(
+        unary = st.tuples(st.sampled_from(functions), children).map(lambda pair: pair[1] + [(pair[0],)])
+        binary = st.tuples(st.sampled_from(operators), children, children).map(
             lambda triple: triple[1] + triple[2] + [(triple[0],)])
         return unary | binary
 
@@ -326,18 +326,35 @@ def _no_constant_operations(expression: Expression) -> bool:
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 @given(_trees(_POWERS_OF_TWO).filter(_no_constant_operations))
 def test_simplify_keeps_the_values_and_never_lengthens(expression):
-    # With power-of-two constant factors every regrouping of products is exact, so values agree bit
-    # for bit, unless an intermediate value is so large or small that a regrouping over- or underflows.
+    # With power-of-two constant factors and sums left as they are, every regrouping of products is
+    # exact, so values agree bit for bit, unless an intermediate value is so large or small that a
+    # regrouping over- or underflows.
     X = np.array([[0.5, -1.25, 2.0], [-3.0, 0.75, 0.125], [0.0, 1.0, -0.5]])
-    with np.errstate(all="ignore"):
-        values = np.concatenate([expression.subtree(i).predict(X) for i in range(expression.length)])
-    finite = np.abs(values[np.isfinite(values) & (values != 0)])
-    assume(np.all((finite < 1e150) & (finite > 1e-150)))
-    simpler = simplify(expression)
+    assume(np.all(_magnitudes(expression, X) < 1e150) and np.all(_magnitudes(expression, X) > 1e-150))
+    simpler = simplify(expression, regroup_sums=False)
     assert simpler.length <= expression.length
     with np.errstate(all="ignore"):
         np.testing.assert_array_equal(simpler.predict(X), expression.predict(X))
+    assert simplify(simpler, regroup_sums=False) == simpler
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_trees(st.floats(-4, 4), operators=("add", "sub", "mul"), functions=("tanh", "abs")))
+def test_regrouped_sums_keep_the_values_to_rounding(expression):
+    X = np.array([[0.5, -1.25, 2.0], [-2.0, 0.75, 0.125], [0.0, 1.0, -0.5], [1.5, -0.3, 1.1]])
+    simpler = simplify(expression)
+    assert simpler.length <= expression.length
+    scale = max(1.0, float(_magnitudes(expression, X).max(initial=1.0)))
+    # Rounding in a regrouped sum is a few ulps of its largest part, carried up through products.
+    np.testing.assert_allclose(simpler.predict(X), expression.predict(X), rtol=1e-9, atol=1e-12 * scale ** 3)
     assert simplify(simpler) == simpler
+
+
+def _magnitudes(expression: Expression, X: np.ndarray) -> np.ndarray:
+    """|value| of every subtree at every row, where finite and non-zero."""
+    with np.errstate(all="ignore"):
+        values = np.concatenate([expression.subtree(i).predict(X) for i in range(expression.length)])
+    return np.abs(values[np.isfinite(values) & (values != 0)])
 
 
 def test_simplify_folds_an_engines_scaling_and_weights():
