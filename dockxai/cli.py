@@ -202,13 +202,21 @@ def evaluate_command(
     episodes: int = option(evaluate.Config, "episodes"),
     seconds: int = option(evaluate.Config, "seconds"),
     phase: str = option(evaluate.Config, "phase"),
+    validation_episodes: int = option(evaluate.Config, "validation_episodes"),
+    collision_margin: float = option(evaluate.Config, "collision_margin"),
+    docked_margin: float = option(evaluate.Config, "docked_margin"),
+    search_rounds: int = option(evaluate.Config, "search_rounds"),
+    threads: int = option(evaluate.Config, "threads"),
     only: str = option(evaluate.Config, "only", default=""),
     agent: Path = option(evaluate.Config, "agent"),
 ) -> None:
-    """Judge every fitted model offline (test split) and in closed loop; trace the Table 4.1 scenario."""
+    """Judge every fitted model offline (test split) and in closed loop, paired with the agent; choose the
+    five ORTs' depths jointly on validation starts; trace the Table 4.1 scenario."""
     options = settings(context)
-    config = evaluate.Config(episodes=episodes, seconds=seconds, phase=phase.upper(), only=parse_names(only),
-                             seed=options.seed, agent=agent)
+    config = evaluate.Config(episodes=episodes, seconds=seconds, phase=phase.upper(),
+                             validation_episodes=validation_episodes, collision_margin=collision_margin,
+                             docked_margin=docked_margin, search_rounds=search_rounds, threads=threads,
+                             only=parse_names(only), seed=options.seed, agent=agent)
     show(evaluate.run(config, options.data, quiet=options.quiet).output())
 
 

@@ -106,6 +106,43 @@ def fit_time(logs: dict, path: Path) -> Path:
     return save_figure(figure, path)
 
 
+def depth_curves(best, closed: dict, action: str, thesis_r2, thesis_collisions, path: Path) -> Path:
+    """Test R^2 (left) and closed-loop collision rate with its 95 % Wilson band (right) against
+    depth for one action's best ORT per depth, ours beside the thesis' values."""
+    figure, (left, right) = plt.subplots(1, 2, figsize=(10, 3.8))
+    depths = best["depth"].to_numpy()
+    left.plot(depths, best["test_r2"], marker="o", label="dockxai")
+    reference = [thesis_r2[d - 1] if d <= len(thesis_r2) else np.nan for d in depths]
+    left.plot(depths, reference, marker="s", linestyle="--", color="grey", label="thesis")
+    left.set_xlabel("depth")
+    left.set_ylabel("test R$^2$")
+    left.set_title(f"{action}: test R$^2$")
+    left.grid(alpha=0.3)
+    left.legend()
+    rows = [closed.get(f"ort:{action}:{int(d)}") for d in depths]
+    shown = [(d, r) for d, r in zip(depths, rows) if r is not None]
+    if shown:
+        x = np.array([d for d, _ in shown])
+        rate = np.array([100 * r["collision_rate"] for _, r in shown])
+        low = np.array([100 * r["collision_low"] for _, r in shown])
+        high = np.array([100 * r["collision_high"] for _, r in shown])
+        right.fill_between(x, low, high, alpha=0.25, label="95 % interval")
+        right.plot(x, rate, marker="o", label=f"dockxai ({int(shown[0][1]['episodes'])} episodes)")
+        agent = closed.get("agent")
+        if agent is not None:
+            right.axhline(100 * agent["collision_rate"], color="green", linewidth=1, label="agent")
+    if thesis_collisions is not None:
+        right.plot(depths, [100 * thesis_collisions[d - 1] if d <= len(thesis_collisions) else np.nan for d in depths],
+                   marker="s", linestyle="--", color="grey", label="thesis (100 episodes)")
+    right.set_xlabel("depth")
+    right.set_ylabel(f"collisions when the ORT drives {action} (%)")
+    right.set_title(f"{action}: closed loop")
+    right.grid(alpha=0.3)
+    right.legend(fontsize=8)
+    figure.tight_layout()
+    return save_figure(figure, path)
+
+
 def tree_drawing(tree, feature_names: list[str], path: Path, output: int = 0) -> Path:
     """Boxes and arrows of a (shallow) tree: splits at inner nodes, linear models at the leaves."""
     depth = tree.node_depth()

@@ -232,24 +232,60 @@ TABLES: dict[str, TableSpec] = {
     ),
     "closed_loop": TableSpec(
         "evaluation/closed_loop.parquet", "dockxai evaluate",
-        "One row per configuration (`agent`, `lmt:f1` ... `lmt:all`, `ort:f3:8`, `nnrt:a1:2`, `ort:all:chosen`); "
-        "every configuration sails the same starts.",
+        "One row per configuration (`agent`, `lmt:f1` ... `lmt:all`, `ort:f3:8`, `nnrt:a1:2`, `ort:all:4` (the ORTs of "
+        "one depth driving all five actions), `ort:all:chosen` (the five at the jointly chosen depths)); every "
+        "configuration sails the agent's evaluation starts, so each difference to the agent is paired.",
         (column("configuration", "str", "who drives"), column("kind", "str", "model kinds driving, `+`-joined, or `agent`"),
          column("replaced", "str", "replaced actions: none, all or e.g. f3"),
          column("depth", "int", "depth of the trees when they share one, else -1"),
          column("episodes", "int", "starts sailed"), column("collisions", "int", "episodes that hit land"),
          Columns(("collision_rate", "collision_low", "collision_high"), "float", "collision rate and its 95 % Wilson interval"),
+         column("dockings", "int", "episodes that ended docked"),
          Columns(("docked_rate", "docked_low", "docked_high"), "float", "docked rate and its 95 % Wilson interval"),
-         column("mean_time_to_dock", "float", "mean time to dock over docked episodes (s)"),
+         Columns(("mean_time_to_dock", "median_time_to_dock"), "float", "over the docked episodes (s)"),
          column("least_d_obs", "float", "least distance to the shore over all episodes (m)"),
-         column("mean_least_d_obs", "float", "mean over episodes of each one's least distance to the shore (m)")),
+         column("mean_least_d_obs", "float", "mean over episodes of each one's least distance to the shore (m)"),
+         Columns(("collision_diff", "collision_diff_low", "collision_diff_high"), "float",
+                 "collision rate minus the agent's on the same starts, with Newcombe's paired 95 % interval"),
+         Columns(("docked_diff", "docked_diff_low", "docked_diff_high"), "float",
+                 "docked rate minus the agent's, with its paired 95 % interval"),
+         column("passes", "bool", "as safe as the agent: collision_diff_high <= the collision margin and "
+                                  "docked_diff_low >= minus the docked margin")),
+    ),
+    "outcomes": TableSpec(
+        "evaluation/outcomes.parquet", "dockxai evaluate",
+        "One row per configuration and evaluation start: the paired outcomes behind `closed_loop.parquet`.",
+        (column("configuration", "str", "who drives"), column("episode", "int", "start, the same for every configuration"),
+         Columns(("collided", "docked"), "bool", "the episode hit land / ended docked"),
+         column("time_to_dock", "float", "second from which the vessel stayed docked to the end (NaN if it did not)"),
+         column("least_d_obs", "float", "least distance to the shore over the episode (m)")),
     ),
     "chosen_depths": TableSpec(
         "evaluation/chosen_depths.parquet", "dockxai evaluate",
-        "Per action, the ORT depth with the lowest single-action collision rate, ties to the shallower (thesis Table 4.9).",
-        (column("action", "str", "action"), column("depth", "int", "chosen depth"),
-         column("collision_rate", "float", "its collision rate"),
+        "Per action, the ORT depth of the five-tree controller, chosen on validation starts: the shallowest depth whose "
+        "single replacement passes the paired test (`single_depth`), then one-action moves until the five pass together.",
+        (column("action", "str", "action"), column("depth", "int", "chosen depth for the five-tree controller"),
+         column("single_depth", "int", "the per-action start of the joint search"),
+         Columns(("single_collision_rate", "single_docked_rate"), "float",
+                 "rates of that depth replacing its action alone, on the validation starts"),
+         column("joint_passed", "bool", "the chosen five passed the paired test on the validation starts"),
+         column("validation_episodes", "int", "validation starts sailed"),
          column("fitted_depths", "str", "comma list of the fitted depths")),
+    ),
+    "depth_search": TableSpec(
+        "evaluation/depth_search.parquet", "dockxai evaluate",
+        "Every five-ORT depth set sailed by the joint depth search on the validation starts: round 0 is the "
+        "per-action start, each later round tries every one-action move and accepts the best if it improves.",
+        (column("round", "int", "search round"), column("action", "str", "the action moved (empty in round 0)"),
+         column("depth", "int", "its new depth (-1 in round 0)"),
+         Columns(tuple(f"depth_{a}" for a in ACTION_COLUMNS), "int", "the depth of each action's tree in the set",
+                 "depth_f1 ... depth_a2"),
+         column("episodes", "int", "validation starts"), Columns(("collisions", "dockings"), "int", "episodes"),
+         Columns(("collision_diff", "collision_diff_low", "collision_diff_high", "docked_diff", "docked_diff_low",
+                  "docked_diff_high"), "float", "paired differences to the agent with 95 % intervals",
+                 "collision_diff, _low, _high, docked_diff, _low, _high"),
+         column("passes", "bool", "the set passed the paired test"),
+         column("accepted", "bool", "the search moved to this set")),
     ),
     "offline": TableSpec(
         "evaluation/offline.parquet", "dockxai evaluate",
@@ -376,6 +412,14 @@ class DataDir:
     @property
     def chosen_depths(self) -> TableFile:
         return self.table("chosen_depths")
+
+    @property
+    def depth_search(self) -> TableFile:
+        return self.table("depth_search")
+
+    @property
+    def outcomes(self) -> TableFile:
+        return self.table("outcomes")
 
     @property
     def offline(self) -> TableFile:

@@ -152,6 +152,6 @@ def test_evaluate_writes_every_table(agent, data_dir):
     defined = ~np.isnan(importance).all(axis=1)
     np.testing.assert_allclose(np.abs(importance[defined]).sum(axis=1), 1.0)
     only = run(episodes=4, seconds=30, only=("lmt:f*",))
-    assert list(only.closed_loop["configuration"]) == ["lmt:f1", "lmt:f2", "lmt:f3"]
+    assert list(only.closed_loop["configuration"]) == ["agent", "lmt:f1", "lmt:f2", "lmt:f3"]  # always paired
     with pytest.raises(DockxaiError, match="matches no configuration"):
         run(episodes=4, seconds=30, only=("ort:a9:*",))

@@ -43,7 +43,7 @@ def test_an_empty_table_is_written_with_the_schema_kinds(tmp_path):
     data = DataDir(tmp_path)
     data.chosen_depths.write(pd.DataFrame(columns=list(TABLES["chosen_depths"].schema)), provenance("evaluate"))
     empty = data.chosen_depths.read()
-    assert empty.empty and empty["depth"].dtype == np.int64 and empty["collision_rate"].dtype == np.float64
+    assert empty.empty and empty["depth"].dtype == np.int64 and empty["single_collision_rate"].dtype == np.float64
 
 
 def test_a_data_directory_that_cannot_be_made_is_one_line(tmp_path):

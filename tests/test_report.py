@@ -49,7 +49,7 @@ def tiny_study(tmp_path_factory):
     run("fit-ort", "--action", "all", "--max-depth", "2", "--lambdas", "1e-4", "--restarts", "1")
     run("fit-nnrt", "--action", "f3", "--max-depth", "1", "--lambdas", "1e-6", "--inits", "2", "--routing-steps", "20",
         "--max-epochs", "3")
-    run("evaluate", "--episodes", "4", "--seconds", "150")
+    run("evaluate", "--episodes", "4", "--seconds", "150", "--validation-episodes", "4")
     run("report")
     return data
 

@@ -1,9 +1,11 @@
-"""Closed loop: configurations of trees and agent sailing the same starts, and the depth choice.
+"""Closed loop: configurations of trees and agent sailing the same starts, paired with the agent.
 
-Every configuration (the agent alone; a model replacing the action(s) it was fitted for) sails
-the same starts, batched in one rollout, so that the comparison is paired. The chosen ORT depth
-of an action is the one with the lowest single-action collision rate, ties going to the
-shallower tree (thesis Table 4.9).
+Every configuration (the agent alone; a model replacing the action(s) it was fitted for; a set of
+trees replacing all five) sails the same starts, batched in one rollout, so that each one's
+outcome on a start pairs with the agent's on that start. Each rate gets its Wilson 95 % interval
+and each difference to the agent Newcombe's paired interval (`dockxai.evaluation.paired`). The
+depth of each action's tree for the five-tree controller is chosen jointly
+(`dockxai.evaluation.depth_choice`) on validation starts apart from the evaluation starts.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import pandas as pd
 
 from dockxai import ACTION_COLUMNS
 from dockxai.agent.policy import AgentFile
+from dockxai.evaluation.depth_choice import Margins, Outcome, paired_verdict
 from dockxai.evaluation.metrics import rate_summary
 from dockxai.evaluation.models import Configuration, GroupedController, ModelLibrary
 from dockxai.layout import MODEL_KINDS
@@ -23,13 +26,18 @@ from dockxai.progress import progress_bar
 from dockxai.simulation.rollout import rollout
 
 FIVE_ORTS = "ort:all:chosen"
-"""The configuration of the five chosen ORTs driving every action."""
+"""The configuration of the five ORTs at the jointly chosen depths driving every action."""
 
 CLOSED_LOOP_COLUMNS = (
     "configuration", "kind", "replaced", "depth", "episodes", "collisions", "collision_rate", "collision_low",
-    "collision_high", "docked_rate", "docked_low", "docked_high", "mean_time_to_dock", "least_d_obs", "mean_least_d_obs",
+    "collision_high", "dockings", "docked_rate", "docked_low", "docked_high", "mean_time_to_dock",
+    "median_time_to_dock", "least_d_obs", "mean_least_d_obs", "collision_diff", "collision_diff_low",
+    "collision_diff_high", "docked_diff", "docked_diff_low", "docked_diff_high", "passes",
 )
 """Columns of `closed_loop`'s table, one row per configuration."""
+
+OUTCOME_COLUMNS = ("configuration", "episode", "collided", "docked", "time_to_dock", "least_d_obs")
+"""Columns of the per-episode outcomes: one row per configuration and start."""
 
 
 def single_configurations(library: ModelLibrary) -> list[Configuration]:
@@ -52,12 +60,13 @@ def matching(configurations: list[Configuration], patterns: Sequence[str]) -> li
     return [c for c in configurations if any(fnmatch.fnmatchcase(c.name, pattern) for pattern in patterns)]
 
 
-def closed_loop(agent: AgentFile, configurations: list[Configuration], eta: np.ndarray, nu: np.ndarray,
-                target: np.ndarray, seconds: int, *, quiet: bool, description: str) -> pd.DataFrame:
+def sail(agent: AgentFile, configurations: list[Configuration], eta: np.ndarray, nu: np.ndarray,
+         target: np.ndarray, seconds: int, *, quiet: bool, description: str) -> pd.DataFrame:
     """Run every configuration on the same starts in one batched rollout; one row per configuration
-    (CLOSED_LOOP_COLUMNS). Starts are eta, nu (N, 3) towards target (N, 3), for `seconds`."""
+    and start (OUTCOME_COLUMNS). Starts are eta, nu (N, 3) towards target (N, 3), for `seconds`."""
     if not configurations:
-        return pd.DataFrame(columns=list(CLOSED_LOOP_COLUMNS))
+        return pd.DataFrame({name: pd.Series(dtype=kind) for name, kind in zip(
+            OUTCOME_COLUMNS, ("object", "int64", "bool", "bool", "float64", "float64"))})
     episodes = len(eta)
     controller = GroupedController(agent.policy.act, configurations, episodes)
     repeat = len(configurations)
@@ -65,41 +74,65 @@ def closed_loop(agent: AgentFile, configurations: list[Configuration], eta: np.n
         task = bar.add_task(description, total=seconds, status=f"{repeat} configurations x {episodes} episodes")
         result = rollout(controller, np.tile(eta, (repeat, 1)), np.tile(nu, (repeat, 1)), np.tile(target, (repeat, 1)),
                          seconds, record=False, on_step=lambda k: bar.update(task, completed=k))
+    return pd.DataFrame({
+        "configuration": np.repeat([c.name for c in configurations], episodes).astype(object),
+        "episode": np.tile(np.arange(episodes, dtype=np.int64), repeat),
+        "collided": result.collided, "docked": result.docked,
+        "time_to_dock": result.time_to_dock, "least_d_obs": result.least_d_obs,
+    })
+
+
+def closed_loop(agent: AgentFile, configurations: list[Configuration], eta: np.ndarray, nu: np.ndarray,
+                target: np.ndarray, seconds: int, *, quiet: bool, description: str,
+                margins: Margins = Margins()) -> pd.DataFrame:
+    """`sail` then `summarize`: one row per configuration (CLOSED_LOOP_COLUMNS)."""
+    return summarize(sail(agent, configurations, eta, nu, target, seconds, quiet=quiet, description=description),
+                     configurations, margins=margins)
+
+
+def outcome_of(outcomes: pd.DataFrame, name: str) -> Outcome:
+    """One configuration's per-episode outcome, in episode order."""
+    rows = outcomes[outcomes["configuration"] == name].sort_values("episode")
+    return Outcome(rows["collided"].to_numpy(bool), rows["docked"].to_numpy(bool))
+
+
+def summarize(outcomes: pd.DataFrame, configurations: list[Configuration], *, agent: str = "agent",
+              margins: Margins = Margins()) -> pd.DataFrame:
+    """One row per configuration (CLOSED_LOOP_COLUMNS): rates with Wilson intervals, times, the
+    paired differences to the agent's configuration with Newcombe intervals, and the verdict."""
+    reference = outcome_of(outcomes, agent) if (outcomes["configuration"] == agent).any() else None
     rows = []
-    for g, configuration in enumerate(configurations):
-        group = slice(g * episodes, (g + 1) * episodes)
-        collided, docked = rate_summary(result.collided[group]), rate_summary(result.docked[group])
+    for configuration in configurations:
+        mine = outcomes[outcomes["configuration"] == configuration.name].sort_values("episode")
+        outcome = Outcome(mine["collided"].to_numpy(bool), mine["docked"].to_numpy(bool))
+        collided, docked = rate_summary(outcome.collided), rate_summary(outcome.docked)
         kinds = sorted({m.ref.kind for m in configuration.models.values()}) or ["agent"]
         depths = sorted({m.ref.depth for m in configuration.models.values() if m.ref.depth is not None})
+        times = mine["time_to_dock"].to_numpy(float)[outcome.docked]
+        verdict = paired_verdict(outcome, reference, margins) if reference is not None else {
+            key: np.nan for key in CLOSED_LOOP_COLUMNS[-7:-1]} | {"passes": False}
         rows.append({
             "configuration": configuration.name, "kind": "+".join(kinds), "replaced": configuration.replaced,
-            "depth": depths[0] if len(depths) == 1 else -1, "episodes": episodes,
-            "collisions": int(result.collided[group].sum()),
+            "depth": depths[0] if len(depths) == 1 else -1, "episodes": len(mine),
+            "collisions": outcome.collisions,
             "collision_rate": collided["rate"], "collision_low": collided["low"], "collision_high": collided["high"],
+            "dockings": outcome.dockings,
             "docked_rate": docked["rate"], "docked_low": docked["low"], "docked_high": docked["high"],
-            "mean_time_to_dock": float(np.nanmean(result.time_to_dock[group])) if result.docked[group].any() else np.nan,
-            "least_d_obs": float(result.least_d_obs[group].min()),
-            "mean_least_d_obs": float(result.least_d_obs[group].mean()),
+            "mean_time_to_dock": float(times.mean()) if len(times) else np.nan,
+            "median_time_to_dock": float(np.median(times)) if len(times) else np.nan,
+            "least_d_obs": float(mine["least_d_obs"].min()),
+            "mean_least_d_obs": float(mine["least_d_obs"].mean()),
+            **verdict,
         })
-    return pd.DataFrame(rows, columns=list(CLOSED_LOOP_COLUMNS))
+    return pd.DataFrame(rows, columns=list(CLOSED_LOOP_COLUMNS)).astype({"passes": bool})
 
 
-def choose_depths(results: pd.DataFrame, library: ModelLibrary) -> pd.DataFrame:
-    """Per action, the ORT depth with the lowest single-action collision rate (ties: shallower)."""
-    rows = []
-    for action in ACTION_COLUMNS:
-        mine = results[results["configuration"].str.fullmatch(f"ort:{action}:\\d+")]
-        if mine.empty:
-            continue
-        best = mine.sort_values(["collision_rate", "depth"]).iloc[0]
-        rows.append({"action": action, "depth": int(best["depth"]), "collision_rate": float(best["collision_rate"]),
-                     "fitted_depths": ",".join(map(str, library.available("ort", action)))})
-    return pd.DataFrame(rows, columns=["action", "depth", "collision_rate", "fitted_depths"])
+def uniform_sets(library: ModelLibrary, kind: str = "ort") -> list[Configuration]:
+    """`<kind>:all:<d>`: the trees of one depth driving every action, for each depth fitted for all five."""
+    common = sorted(set.intersection(*(set(library.available(kind, a)) for a in ACTION_COLUMNS)))
+    return [Configuration(f"{kind}:all:{d}", {a: library.get(kind, a, d) for a in ACTION_COLUMNS}) for d in common]
 
 
-def five_orts(library: ModelLibrary, chosen: pd.DataFrame) -> Configuration | None:
-    """The five chosen ORTs driving every action, or None unless every action has a chosen depth."""
-    if len(chosen) != len(ACTION_COLUMNS):
-        return None
-    depths = dict(zip(chosen["action"], chosen["depth"]))
-    return Configuration(FIVE_ORTS, {a: library.get("ort", a, int(depths[a])) for a in ACTION_COLUMNS})
+def depth_set(library: ModelLibrary, depths: dict[str, int], name: str, kind: str = "ort") -> Configuration:
+    """The trees of `kind` at the given depth per action, driving every action."""
+    return Configuration(name, {a: library.get(kind, a, int(depths[a])) for a in ACTION_COLUMNS})

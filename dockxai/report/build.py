@@ -22,6 +22,46 @@ def _percent(value: float) -> str:
     return "–" if value is None or (isinstance(value, float) and np.isnan(value)) else f"{100 * value:.0f} %"
 
 
+def _missing(value) -> bool:
+    return value is None or (isinstance(value, float) and np.isnan(value))
+
+
+def _rate(row, what: str) -> str:
+    """'1.9 % [1.2, 2.9]': a closed-loop rate (`collision` or `docked`) with its 95 % Wilson interval."""
+    if row is None:
+        return "–"
+    value, low, high = row[f"{what}_rate"], row[f"{what}_low"], row[f"{what}_high"]
+    return "–" if _missing(value) else f"{100 * value:.1f} % [{100 * low:.1f}, {100 * high:.1f}]"
+
+
+def _difference(row, what: str) -> str:
+    """'+0.4 pp [-0.3, +1.1]': a rate minus the agent's on the same starts, with the paired 95 % interval."""
+    if row is None or _missing(row[f"{what}_diff"]):
+        return "–"
+    return f"{100 * row[f'{what}_diff']:+.1f} pp [{100 * row[f'{what}_diff_low']:+.1f}, {100 * row[f'{what}_diff_high']:+.1f}]"
+
+
+def _closed_loop(data: DataDir) -> dict[str, pd.Series]:
+    """Closed-loop rows by configuration name (empty when evaluate has not run)."""
+    results = data.closed_loop.read_if_present()
+    return {} if results is None else {row["configuration"]: row for _, row in results.iterrows()}
+
+
+def _closed_loop_columns(row) -> dict[str, str]:
+    """The closed-loop cells every table shows for a configuration."""
+    return {"collisions [95 % CI]": _rate(row, "collision"), "docked [95 % CI]": _rate(row, "docked"),
+            "collisions - agent [paired 95 % CI]": _difference(row, "collision"),
+            "docked - agent [paired 95 % CI]": _difference(row, "docked"),
+            "as safe as the agent": "–" if row is None else ("yes" if row["passes"] else "no")}
+
+
+CLOSED_LOOP_NOTE = ("Closed-loop rates are over the evaluation starts, the same for every configuration; "
+                    "each difference to the agent is paired on those starts (Newcombe's interval). "
+                    "'As safe as the agent': the upper bound of the collision difference is at most the "
+                    "collision margin and the lower bound of the docked difference at least minus the docked "
+                    "margin (`dockxai evaluate --help`).")
+
+
 def dataset_section(document: Document, data: DataDir) -> None:
     document.add(Heading("Dataset (thesis §3.3, Table 3.3, Figure 3.3)"))
     episodes = data.episodes.read_if_present()
@@ -48,28 +88,20 @@ def dataset_section(document: Document, data: DataDir) -> None:
 
 def agent_section(document: Document, data: DataDir) -> None:
     document.add(Heading("The agent alone (thesis §4.1)"))
-    results = data.closed_loop.read_if_present()
-    if results is None:
+    rows = _closed_loop(data)
+    if not rows:
         document.add(Missing("closed-loop results", "dockxai evaluate"))
         return
-    agent = results[results["configuration"] == "agent"]
-    if agent.empty:
+    row = rows.get("agent")
+    if row is None:
         document.add(Missing("the agent's own closed-loop run", "dockxai evaluate --only agent"))
         return
-    row = agent.iloc[0]
     document.add(Table(pd.DataFrame([{
         "episodes": int(row["episodes"]), "collisions": int(row["collisions"]),
-        "collision rate [95 % CI]":
-            f"{_percent(row['collision_rate'])} [{_percent(row['collision_low'])}, {_percent(row['collision_high'])}]",
-        "docked": _percent(row["docked_rate"]), "mean time to dock (s)": row["mean_time_to_dock"],
+        "collision rate [95 % CI]": _rate(row, "collision"), "docked [95 % CI]": _rate(row, "docked"),
+        "mean time to dock (s)": row["mean_time_to_dock"], "median time to dock (s)": row["median_time_to_dock"],
         "thesis collision rate": _percent(thesis.SUMMARY["agent"]["failure"]),
-    }]), "The PPO agent over the evaluation starts", digits=0))
-
-
-def _closed_loop_rates(results: pd.DataFrame | None) -> dict[str, float]:
-    if results is None:
-        return {}
-    return dict(zip(results["configuration"], results["collision_rate"]))
+    }]), "The PPO agent over the evaluation starts (thesis: 100 episodes)", digits=0))
 
 
 def lmt_section(document: Document, data: DataDir) -> None:
@@ -78,25 +110,27 @@ def lmt_section(document: Document, data: DataDir) -> None:
     if metrics is None:
         document.add(Missing("the LMT and its metrics", "dockxai fit-lmt"))
         return
-    rates = _closed_loop_rates(data.closed_loop.read_if_present())
+    closed = _closed_loop(data)
     test = metrics[metrics["split"] == "test"].set_index("action")
     rows = [{"action": a, "MAE": test.loc[a, "mae"], "MSE": test.loc[a, "mse"], "R2": test.loc[a, "r2"],
-             "thesis R2": thesis.LMT_R2[a], "collision rate": _percent(rates.get(f"lmt:{a}", np.nan)),
-             "thesis collision rate": _percent(thesis.LMT_FAILURE[a])} for a in (*ACTION_COLUMNS, "all")]
+             "thesis R2": thesis.LMT_R2[a], **_closed_loop_columns(closed.get(f"lmt:{a}")),
+             "thesis collisions": _percent(thesis.LMT_FAILURE[a])} for a in (*ACTION_COLUMNS, "all")]
     first = metrics.iloc[0]
     document.add(
         Paragraph(f"One tree for all five actions: {int(first['n_leaves'])} leaves, depth {int(first['max_depth'])}, "
                   f"fitted in {first['fit_seconds']:.1f} s. 'all' pools the five actions (R2 variance-weighted; the "
-                  "thesis' 'all' R2 is the mean of the five)."),
-        Table(pd.DataFrame(rows), "LMT on the test split, and the collision rate when it replaces the action"),
+                  "thesis' 'all' R2 is the mean of the five) and replaces all five in closed loop."),
+        Table(pd.DataFrame(rows), "LMT on the test split, and in closed loop when it replaces the action"),
     )
-    if not rates:
+    if not closed:
         document.add(Missing("LMT closed-loop rates", "dockxai evaluate"))
 
 
 def ort_sections(document: Document, data: DataDir) -> None:
     document.add(Heading("Optimal Regression Trees (thesis §4.3, Tables 4.4–4.8)"))
-    rates = _closed_loop_rates(data.closed_loop.read_if_present())
+    closed = _closed_loop(data)
+    if closed:
+        document.add(Paragraph(CLOSED_LOOP_NOTE))
     logs = {a: data.ort_log(a).read_if_present() for a in ACTION_COLUMNS}
     for action in ("f3", "f1", "f2", "a1", "a2"):
         log = logs[action]
@@ -106,16 +140,22 @@ def ort_sections(document: Document, data: DataDir) -> None:
             continue
         best = log[log["chosen"]].sort_values("depth")
         rows = []
+        reference = thesis.ORT_R2[action]
         for row in best.itertuples(index=False):
-            reference = thesis.ORT_R2[action]
-            rows.append({"depth": int(row.depth), "lambda": f"{row.regression_lambda:g}",
-                         "MAE": row.test_mae, "MSE": row.test_mse,
-                         "R2": row.test_r2, "thesis R2": reference[row.depth - 1] if row.depth <= len(reference) else np.nan,
-                         "collision rate": _percent(rates.get(f"ort:{action}:{int(row.depth)}", np.nan)),
-                         **({"thesis collision rate": _percent(thesis.ORT_F3_FAILURE[row.depth - 1])}
-                            if action == "f3" and row.depth <= 10 else {})})
+            depth = int(row.depth)
+            rows.append({"depth": depth, "lambda": f"{row.regression_lambda:g}", "leaves": int(row.n_leaves),
+                         "MAE": row.test_mae, "MSE": row.test_mse, "R2": row.test_r2,
+                         "thesis R2": reference[depth - 1] if depth <= len(reference) else np.nan,
+                         **_closed_loop_columns(closed.get(f"ort:{action}:{depth}")),
+                         **({"thesis collisions": _percent(thesis.ORT_F3_FAILURE[depth - 1])}
+                            if action == "f3" and depth <= 10 else {})})
         document.add(Table(pd.DataFrame(rows),
-                           f"Best ORT per depth for {action} (test split) and its closed-loop collision rate"))
+                           f"Best ORT per depth for {action}: test split, and in closed loop replacing {action}"))
+        curves = figures.depth_curves(best, closed, action, reference,
+                                      thesis.ORT_F3_FAILURE if action == "f3" else None,
+                                      data.report_figure(f"ort_{action}_depth"))
+        document.add(Figure(curves.name, f"ORT for {action}: test R2 and closed-loop collision rate (95 % band) "
+                                         "against depth, beside the thesis"))
     available = {a: log for a, log in logs.items() if log is not None}
     if available:
         document.add(Figure(figures.fit_time(available, data.report_figure("ort_fit_time")).name,
@@ -148,37 +188,70 @@ def chosen_section(document: Document, data: DataDir) -> None:
     if chosen is None or chosen.empty:
         document.add(Missing("the chosen depths", "dockxai fit-ort --action all && dockxai evaluate"))
         return
-    chosen = chosen.assign(**{"collision rate": chosen["collision_rate"].map(_percent),
-                              "thesis depth": chosen["action"].map(thesis.CHOSEN_DEPTHS)})
-    document.add(Paragraph("Rule: per action, the depth with the lowest collision rate when it alone replaces the action; "
-                           "ties go to the shallower tree."),
-                 Table(chosen[["action", "depth", "collision rate", "thesis depth"]], "Chosen depth per action", digits=0))
+    episodes = int(chosen["validation_episodes"].iloc[0])
+    passed = bool(chosen["joint_passed"].iloc[0])
+    table = pd.DataFrame({
+        "action": chosen["action"], "single-action choice": chosen["single_depth"],
+        "its collisions alone": chosen["single_collision_rate"].map(lambda v: f"{100 * v:.1f} %"),
+        "its docked alone": chosen["single_docked_rate"].map(lambda v: f"{100 * v:.1f} %"),
+        "joint choice": chosen["depth"], "thesis depth": chosen["action"].map(thesis.CHOSEN_DEPTHS)})
+    document.add(
+        Paragraph(f"The depths are chosen on {episodes} validation starts, apart from the evaluation starts on which "
+                  "every rate of this report is measured. Per action, the start is the shallowest depth whose single "
+                  "replacement passes the paired test against the agent; then, while the five together fail, every "
+                  "move of one action to another fitted depth is sailed and the best (fewest collisions, then most "
+                  "docked, then shallowest) is taken if it improves. The thesis picked each action's depth alone "
+                  "(the lowest single-action collision rate) and then ran the five together."),
+        Table(table, f"Chosen depth per action (the joint set {'passed' if passed else 'did not pass'} the paired test "
+                     "on the validation starts)", digits=0))
+    search = data.depth_search.read_if_present()
+    if search is not None and len(search):
+        steps = search[(search["round"] == 0) | search["accepted"]]
+        shown = pd.DataFrame({
+            "round": steps["round"], "move": [("start" if r == 0 else f"{a} to depth {d}")
+                                              for r, a, d in zip(steps["round"], steps["action"], steps["depth"])],
+            "depths f1 f2 f3 a1 a2": [" ".join(str(int(row[f"depth_{a}"])) for a in ACTION_COLUMNS)
+                                       for _, row in steps.iterrows()],
+            "collisions": steps["collisions"], "docked": steps["dockings"],
+            "collisions - agent": [_difference(row, "collision") for _, row in steps.iterrows()],
+            "docked - agent": [_difference(row, "docked") for _, row in steps.iterrows()],
+            "passes": steps["passes"].map({True: "yes", False: "no"})})
+        document.add(Table(shown, f"Steps of the joint search ({len(search)} sets sailed on the validation starts; "
+                                  "the accepted ones shown)", digits=0))
 
 
 def summary_section(document: Document, data: DataDir) -> None:
     document.add(Heading("Summary (thesis Table 4.10)"))
-    offline, results = data.offline.read_if_present(), data.closed_loop.read_if_present()
-    if offline is None or results is None:
+    offline, closed = data.offline.read_if_present(), _closed_loop(data)
+    if offline is None or not closed:
         document.add(Missing("offline and closed-loop results", "dockxai evaluate"))
         return
-    rates = _closed_loop_rates(results)
     pooled = offline[offline["action"] == "all"].set_index("model")
-    rows = [{"controller": "PPO agent", "MAE": np.nan, "MSE": np.nan, "R2": np.nan,
-             "collision rate": _percent(rates.get("agent", np.nan)),
+    rows = [{"controller": "PPO agent", "MAE": np.nan, "MSE": np.nan, "R2": np.nan, **_closed_loop_columns(closed.get("agent")),
              "thesis": f"collisions {_percent(thesis.SUMMARY['agent']['failure'])}"}]
-    controllers = (("lmt", "LMT (all actions)", "lmt", "lmt:all"), ("ort-five", "five ORTs", "five ORTs", "ort:all:chosen"))
-    for model, name, key, config in controllers:
-        if model in pooled.index:
+    controllers = [("lmt", "LMT (all actions)", "lmt", "lmt:all"),
+                   ("ort-five", "five ORTs, jointly chosen depths", "five ORTs", "ort:all:chosen")]
+    for model, name, key, configuration in controllers:
+        if model in pooled.index or configuration in closed:
             reference = thesis.SUMMARY[key]
-            rows.append({"controller": name, "MAE": pooled.loc[model, "mae"], "MSE": pooled.loc[model, "mse"],
-                         "R2": pooled.loc[model, "r2"], "collision rate": _percent(rates.get(config, np.nan)),
+            metrics = pooled.loc[model] if model in pooled.index else None
+            rows.append({"controller": name, "MAE": np.nan if metrics is None else metrics["mae"],
+                         "MSE": np.nan if metrics is None else metrics["mse"],
+                         "R2": np.nan if metrics is None else metrics["r2"],
+                         **_closed_loop_columns(closed.get(configuration)),
                          "thesis": f"MAE {reference['mae']}, MSE {reference['mse']}, R2 {reference['r2']}, "
                                    f"collisions {_percent(reference['failure'])}"})
-    document.add(Table(pd.DataFrame(rows), "Pooled test metrics over the five actions and collision rates"))
-    nnrt = results[results["configuration"].str.startswith("nnrt:")]
-    if len(nnrt):
-        document.add(Table(nnrt[["configuration", "collisions", "collision_rate", "docked_rate"]],
-                           "NNRTs replacing their action in closed loop", digits=2))
+    uniform = sorted((n for n in closed if n.startswith("ort:all:") and n.split(":")[2].isdigit()),
+                     key=lambda n: int(n.split(":")[2]))
+    for name in uniform:
+        rows.append({"controller": f"five ORTs of depth {name.split(':')[2]}", "MAE": np.nan, "MSE": np.nan,
+                     "R2": np.nan, **_closed_loop_columns(closed[name]), "thesis": ""})
+    document.add(Paragraph(CLOSED_LOOP_NOTE),
+                 Table(pd.DataFrame(rows), "Pooled test metrics over the five actions and closed-loop rates"))
+    nnrt = [name for name in closed if name.startswith("nnrt:")]
+    if nnrt:
+        document.add(Table(pd.DataFrame([{"configuration": n, **_closed_loop_columns(closed[n])} for n in nnrt]),
+                           "NNRTs replacing their action in closed loop"))
 
 
 def nnrt_section(document: Document, data: DataDir) -> None:

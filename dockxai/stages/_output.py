@@ -29,3 +29,10 @@ def rate(rate: float, low: float, high: float, digits: int = 1) -> str:
 def seconds(value: float) -> str:
     """Whole seconds, '-' for NaN."""
     return "-" if math.isnan(value) else f"{value:.0f}"
+
+
+def difference(value: float, low: float, high: float) -> str:
+    """A paired difference of rates in percentage points with its interval: '+1.2 pp [-0.3, +2.5]'."""
+    if math.isnan(value):
+        return "-"
+    return f"{100 * value:+.1f} pp [{100 * low:+.1f}, {100 * high:+.1f}]"

@@ -1,11 +1,14 @@
 """`dockxai evaluate`: every fitted model judged offline and in closed loop, and scenario traces.
 
-Offline: MAE, MSE and R^2 on the test split for each model, action and depth, and for the LMT
-and the five chosen ORTs over all actions pooled. Closed loop: every configuration (the agent
-alone; the LMT replacing each action and all five; each ORT and NNRT depth replacing its action;
-the five chosen ORTs together) sails the same starts, drawn once from the seed, batched in one
-rollout. The chosen ORT depth of an action is the one with the lowest single-action collision
-rate, ties going to the shallower tree (thesis Table 4.9). Writes the `evaluation/` tables.
+Offline: MAE, MSE and R^2 on the test split for each model, action and depth, and pooled over the
+actions for models of all five and for the chosen five ORTs. Closed loop: every configuration (the
+agent alone; each model replacing its action; the LMT replacing all five; the ORTs of one depth
+replacing all five; the five ORTs at the jointly chosen depths) sails the same evaluation starts,
+paired with the agent. The depths of the five-ORT controller are chosen on separate validation
+starts (`dockxai.evaluation.depth_choice`): per action the shallowest depth whose single
+replacement passes the paired test, then one-action moves until the five pass together, so the
+rates reported on the evaluation starts are not the ones the choice was made on.
+Writes the `evaluation/` tables.
 """
 
 from __future__ import annotations
@@ -17,10 +20,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from dockxai import ACTION_COLUMNS
 from dockxai.errors import DockxaiError
 from dockxai.layout import DataDir
-from dockxai.stages._config import at_least, check_agent, check_phase
-from dockxai.stages._output import Output, ResultTable, seconds
+from dockxai.stages._config import at_least, check_agent, check_phase, flag
+from dockxai.stages._output import Output, ResultTable, difference, rate, seconds
 from dockxai.storage import provenance
 
 
@@ -28,12 +32,22 @@ from dockxai.storage import provenance
 class Config:
     """What the closed-loop runs are made of; every field but `agent` is recorded in the provenance."""
 
-    episodes: int = 100
-    """Random starts shared by every configuration (paired comparison)."""
+    episodes: int = 1000
+    """Evaluation starts shared by every configuration (paired with the agent)."""
     seconds: int = 1000
     """Episode length (s)."""
     phase: str = "LP4"
     """Learning phase whose start region gives the starts."""
+    validation_episodes: int = 300
+    """Validation starts on which the five ORTs' depths are chosen (drawn apart from the evaluation starts)."""
+    collision_margin: float = 0.01
+    """Paired test: the upper 95 % bound of (collision rate - the agent's) may be at most this."""
+    docked_margin: float = 0.02
+    """Paired test: the lower 95 % bound of (docked rate - the agent's) may be no lower than minus this."""
+    search_rounds: int = 4
+    """Most rounds of one-action moves in the joint depth search."""
+    threads: int = 2
+    """torch threads for the agent's batched inference."""
     only: tuple[str, ...] = ()
     """Comma list of configuration names or patterns, e.g. agent,lmt:all,ort:f3:* (empty: all)."""
     seed: int = 0
@@ -42,14 +56,34 @@ class Config:
     """Agent file (default: the shipped agent)."""
 
     def __post_init__(self) -> None:
-        check_agent(self.agent)
         at_least("episodes", self.episodes, 1)
         at_least("seconds", self.seconds, 1)
+        at_least("validation-episodes", self.validation_episodes, 1)
+        at_least("search-rounds", self.search_rounds, 0)
+        at_least("threads", self.threads, 1)
+        for name, value in (("collision-margin", self.collision_margin), ("docked-margin", self.docked_margin)):
+            if not 0 <= value < 1:
+                raise DockxaiError(f"{flag(name)} must be a fraction in [0, 1), got {value}")
         check_phase(self.phase)
+        check_agent(self.agent)
+
+    @property
+    def margins(self):
+        """The paired test's margins (`dockxai.evaluation.depth_choice.Margins`)."""
+        from dockxai.evaluation.depth_choice import Margins
+
+        return Margins(collision=self.collision_margin, docked=self.docked_margin)
 
     def parameters(self) -> dict[str, object]:
-        return {"episodes": self.episodes, "seconds": self.seconds, "phase": self.phase, "only": self.only,
+        return {"episodes": self.episodes, "seconds": self.seconds, "phase": self.phase,
+                "validation_episodes": self.validation_episodes, "collision_margin": self.collision_margin,
+                "docked_margin": self.docked_margin, "search_rounds": self.search_rounds, "only": self.only,
                 "seed": self.seed}
+
+
+VALIDATION_STREAM = 1
+"""The validation starts come from `SeedSequence([seed, VALIDATION_STREAM])`; the evaluation
+starts from `default_rng(seed)`, as `simulate --episodes` draws them."""
 
 
 @dataclass(frozen=True)
@@ -59,46 +93,73 @@ class Summary:
     config: Config
     closed_loop: pd.DataFrame
     chosen: pd.DataFrame
+    search: pd.DataFrame
     offline: pd.DataFrame
     paths: list[Path]
 
     def output(self) -> Output:
         rows = tuple(
-            (row.configuration, str(row.collisions),
-             f"{row.collision_rate:.0%} [{row.collision_low:.0%}, {row.collision_high:.0%}]",
-             f"{row.docked_rate:.0%}", seconds(row.mean_time_to_dock), f"{row.least_d_obs:.2f}")
+            (row.configuration, str(row.collisions), rate(row.collision_rate, row.collision_low, row.collision_high),
+             rate(row.docked_rate, row.docked_low, row.docked_high),
+             difference(row.collision_diff, row.collision_diff_low, row.collision_diff_high),
+             difference(row.docked_diff, row.docked_diff_low, row.docked_diff_high),
+             "yes" if row.passes else "no", seconds(row.mean_time_to_dock), f"{row.least_d_obs:.2f}")
             for row in self.closed_loop.itertuples(index=False))
-        title = f"closed loop: {self.config.episodes} episodes of {self.config.seconds} s ({self.config.phase})"
-        table = ResultTable(title, ("configuration", "hits", "collided [95 %]", "docked", "dock (s)", "min d_obs (m)"), rows)
-        return [table, f"tables written to {self.paths[0].parent}"]
+        title = (f"closed loop: {self.config.episodes} episodes of {self.config.seconds} s ({self.config.phase}), "
+                 "paired with the agent")
+        table = ResultTable(title, ("configuration", "hits", "collided [95 %]", "docked [95 %]",
+                                    "collided - agent [95 %]", "docked - agent [95 %]", "as agent", "dock (s)",
+                                    "min d_obs (m)"), rows)
+        lines: Output = [table]
+        if len(self.chosen):
+            depths = ", ".join(f"{r.action} {r.depth}" for r in self.chosen.itertuples(index=False))
+            passed = bool(self.chosen["joint_passed"].iloc[0])
+            lines.append(f"five ORTs chosen on {self.config.validation_episodes} validation starts: {depths} "
+                         f"({'passed' if passed else 'did not pass'} the paired test there)")
+        lines.append(f"tables written to {self.paths[0].parent}")
+        return lines
 
 
 def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
     """Run the whole evaluation and write its tables into `data.evaluation_dir`."""
-    from dockxai.agent.policy import load_policy, use_one_thread
-    from dockxai.evaluation.closed_loop import FIVE_ORTS, choose_depths, closed_loop, five_orts, matching, single_configurations
+    import torch
+
+    from dockxai.agent.policy import load_policy
+    from dockxai.evaluation.closed_loop import (
+        FIVE_ORTS,
+        depth_set,
+        matching,
+        sail,
+        single_configurations,
+        summarize,
+        uniform_sets,
+    )
     from dockxai.evaluation.models import ModelLibrary
     from dockxai.evaluation.offline import offline_metrics
     from dockxai.evaluation.scenarios import scenario_configurations, scenario_traces
     from dockxai.simulation.phases import start_region
 
     agent = load_policy(config.agent)
-    use_one_thread()
+    torch.set_num_threads(config.threads)
     library = ModelLibrary(data)
     episodes = data.episodes.read()
+    region = start_region(config.phase)
     single = single_configurations(library)
-    selected = matching(single, config.only)
+    candidates = single + uniform_sets(library)
     wants_five = not config.only or any(fnmatch.fnmatchcase(FIVE_ORTS, p) for p in config.only)
+    selected = matching(candidates, config.only)
     if not selected and not wants_five:
         raise DockxaiError(f"--only {','.join(config.only)} matches no configuration; there are: "
-                           f"{', '.join(c.name for c in single)}, {FIVE_ORTS}")
-    eta, nu, target = start_region(config.phase).sample(np.random.default_rng(config.seed), config.episodes)
-    results = closed_loop(agent, selected, eta, nu, target, config.seconds, quiet=quiet, description="closed loop")
-    chosen = choose_depths(results, library)
-    five = five_orts(library, chosen)
+                           f"{', '.join(c.name for c in candidates)}, {FIVE_ORTS}")
+
+    chosen, search, five = _choose_five(config, library, agent, region, quiet)
     if five is not None and wants_five:
-        more = closed_loop(agent, [five], eta, nu, target, config.seconds, quiet=quiet, description="five ORTs")
-        results = pd.concat([results, more], ignore_index=True) if len(results) else more
+        selected.append(five)
+    if selected and selected[0].name != "agent":
+        selected.insert(0, next(c for c in single if c.name == "agent"))  # every row is paired with the agent
+    eta, nu, target = region.sample(np.random.default_rng(config.seed), config.episodes)
+    outcomes = sail(agent, selected, eta, nu, target, config.seconds, quiet=quiet, description="closed loop")
+    results = summarize(outcomes, selected, margins=config.margins)
     offline = offline_metrics(library, episodes, five)
     traces = scenario_traces(agent, scenario_configurations(library, single, five), config.seconds, quiet=quiet)
 
@@ -108,7 +169,64 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
     paths = [
         data.offline.write(offline, record),
         data.chosen_depths.write(chosen, record),
+        data.depth_search.write(search, record),
+        data.outcomes.write(outcomes, record),
         data.scenarios.write(traces, record),
         data.closed_loop.write(results, record),  # last: the Makefile's target
     ]
-    return Summary(config, results, chosen, offline, paths)
+    return Summary(config, results, chosen, search, offline, paths)
+
+
+def _choose_five(config: Config, library, agent, region, quiet: bool):
+    """The five ORTs' depths chosen on the validation starts: (chosen table, search steps, configuration)."""
+    from dockxai.evaluation.closed_loop import FIVE_ORTS, depth_set, outcome_of, sail
+    from dockxai.evaluation.depth_choice import choose_single_depths, search_joint_depths
+    from dockxai.evaluation.models import Configuration
+
+    fitted = {a: library.available("ort", a) for a in ACTION_COLUMNS}
+    empty_chosen = pd.DataFrame({name: pd.Series(dtype=kind) for name, kind in _CHOSEN_COLUMNS.items()})
+    empty_search = pd.DataFrame({name: pd.Series(dtype=kind) for name, kind in _search_columns().items()})
+    if not all(fitted.values()):
+        return empty_chosen, empty_search, None
+    rng = np.random.default_rng(np.random.SeedSequence([config.seed, VALIDATION_STREAM]))
+    eta, nu, target = region.sample(rng, config.validation_episodes)
+    singles = [Configuration("agent")] + [Configuration(f"ort:{a}:{d}", {a: library.get("ort", a, d)})
+                                          for a in ACTION_COLUMNS for d in fitted[a]]
+    outcomes = sail(agent, singles, eta, nu, target, config.seconds, quiet=quiet,
+                    description="validation: single ORTs")
+    reference = outcome_of(outcomes, "agent")
+    by_action = {a: {d: outcome_of(outcomes, f"ort:{a}:{d}") for d in fitted[a]} for a in ACTION_COLUMNS}
+    start = choose_single_depths(by_action, reference, config.margins)
+    rounds = iter(range(1, 10**6))
+
+    def sail_sets(sets: list[dict[str, int]]) -> list:
+        configurations = [depth_set(library, s, f"set {i}") for i, s in enumerate(sets)]
+        sailed = sail(agent, configurations, eta, nu, target, config.seconds, quiet=quiet,
+                      description=f"validation: joint depths, step {next(rounds)}")
+        return [outcome_of(sailed, c.name) for c in configurations]
+
+    choice = search_joint_depths(start, fitted, sail_sets, reference, margins=config.margins,
+                                 max_rounds=config.search_rounds)
+    rows = []
+    for action in ACTION_COLUMNS:
+        alone = by_action[action][start[action]]
+        rows.append({"action": action, "depth": choice.depths[action], "single_depth": start[action],
+                     "single_collision_rate": alone.collisions / len(alone.collided),
+                     "single_docked_rate": alone.dockings / len(alone.docked),
+                     "joint_passed": choice.passed, "validation_episodes": config.validation_episodes,
+                     "fitted_depths": ",".join(map(str, fitted[action]))})
+    chosen = pd.DataFrame(rows, columns=list(_CHOSEN_COLUMNS)).astype(_CHOSEN_COLUMNS)
+    search = choice.steps.astype(_search_columns())
+    return chosen, search, depth_set(library, choice.depths, FIVE_ORTS)
+
+
+_CHOSEN_COLUMNS = {"action": "object", "depth": "int64", "single_depth": "int64", "single_collision_rate": "float64",
+                   "single_docked_rate": "float64", "joint_passed": "bool", "validation_episodes": "int64",
+                   "fitted_depths": "object"}
+
+
+def _search_columns() -> dict[str, str]:
+    return {"round": "int64", "action": "object", "depth": "int64", **{f"depth_{a}": "int64" for a in ACTION_COLUMNS},
+            "episodes": "int64", "collisions": "int64", "dockings": "int64",
+            **{f"{what}_diff{end}": "float64" for what in ("collision", "docked") for end in ("", "_low", "_high")},
+            "passes": "bool", "accepted": "bool"}
