@@ -65,3 +65,30 @@ def test_bad_input_is_one_line_and_writes_nothing(other_agents, run_cli, argumen
     assert message in stderr and "Traceback" not in stderr
     assert len(stderr.strip().splitlines()) == 1
     assert not (data / "simulate").exists() or not any((data / "simulate").iterdir())
+
+
+def test_trees_over_many_starts_are_paired_with_the_agent(tmp_path, run_cli):
+    """`--episodes N --replace ...` also sails the agent on the same starts: its half of the run is
+    the agent-alone run of the same seed, and the paired difference is reported."""
+    from dockxai.evaluation.models import ActionModel, Configuration, GroupedController, ModelRef
+    from dockxai.stages import simulate
+
+    agent = load_policy()
+    code, stdout, stderr = run_cli("--quiet", "--seed", "5", "--data-dir", str(tmp_path), "simulate", "--episodes", "6",
+                                   "--seconds", "120")
+    assert code == 0, stderr
+    alone = pd.read_parquet(tmp_path / "simulate" / "episodes.parquet")
+
+    class Echo:  # the agent's own f3, so the "trees" sail exactly like the agent
+        def predict(self, states):
+            return agent.policy.act(states)[:, 2]
+
+    echo = Configuration("echo", {"f3": ActionModel(ModelRef("ort", "f3", 1, None), "f3", Echo())})
+    config = simulate.Config(episodes=6, seconds=120, seed=5)
+    controller = GroupedController(agent.policy.act, [echo, Configuration("agent")], 6)
+    summary = simulate._many(config, simulate.DataDir(tmp_path), controller, "echo", [], True, paired=True)
+    paired = pd.read_parquet(tmp_path / "simulate" / "episodes.parquet")
+    pd.testing.assert_frame_equal(paired, alone)
+    assert summary.agent["collision_diff"] == 0 and summary.agent["docked_diff"] == 0
+    assert summary.agent["docked"] == alone["docked"].mean()
+    assert any("docked - agent" in row[0] for row in summary.output()[0].rows)

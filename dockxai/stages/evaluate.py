@@ -127,7 +127,6 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
     from dockxai.agent.policy import load_policy
     from dockxai.evaluation.closed_loop import (
         FIVE_ORTS,
-        depth_set,
         matching,
         sail,
         single_configurations,

@@ -21,7 +21,7 @@ from dockxai.errors import DockxaiError
 from dockxai.layout import MODEL_KINDS, DataDir
 from dockxai.progress import progress_bar
 from dockxai.stages._config import at_least, check_agent, check_phase
-from dockxai.stages._output import Output, ResultTable, rate, seconds
+from dockxai.stages._output import Output, ResultTable, difference, rate, seconds
 from dockxai.storage import provenance
 
 if TYPE_CHECKING:
@@ -117,13 +117,25 @@ class EpisodesSummary:
     docked: dict[str, float]
     mean_time_to_dock: float
     path: Path
+    agent: dict[str, float] | None = None
+    """When trees drive: the agent on the same starts and the paired differences (`paired_verdict`)."""
 
     def output(self) -> Output:
-        rows = (("episodes", f"{self.episodes} ({self.phase}, {self.seconds} s)"),
+        rows = [("episodes", f"{self.episodes} ({self.phase}, {self.seconds} s)"),
                 ("collided (95 % Wilson)", rate(self.collided["rate"], self.collided["low"], self.collided["high"])),
                 ("docked (95 % Wilson)", rate(self.docked["rate"], self.docked["low"], self.docked["high"])),
-                ("mean time to dock (s)", seconds(self.mean_time_to_dock)), ("written", str(self.path)))
-        return [ResultTable("simulate", ("quantity", "value"), rows)]
+                ("mean time to dock (s)", seconds(self.mean_time_to_dock))]
+        if self.agent is not None:
+            a = self.agent
+            rows += [("agent on the same starts: collided", rate(a["collided"], a["collided_low"], a["collided_high"])),
+                     ("agent on the same starts: docked", rate(a["docked"], a["docked_low"], a["docked_high"])),
+                     ("collided - agent (paired 95 %)",
+                      difference(a["collision_diff"], a["collision_diff_low"], a["collision_diff_high"])),
+                     ("docked - agent (paired 95 %)",
+                      difference(a["docked_diff"], a["docked_diff_low"], a["docked_diff_high"])),
+                     ("as safe as the agent (+1 pp / -2 pp margins)", "yes" if a["passes"] else "no")]
+        rows.append(("written", str(self.path)))
+        return [ResultTable("simulate", ("quantity", "value"), tuple(rows))]
 
 
 def run(config: Config, data: DataDir, *, quiet: bool = False) -> EpisodeSummary | EpisodesSummary:
@@ -136,8 +148,14 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> EpisodeSummary
     controller, label = agent.policy.act, "agent"
     if config.replace:
         configuration = parse_replacement(config.replace, ModelLibrary(data), lambda kind, action: best_depth(data, kind, action))
-        vessels = config.episodes if config.episodes is not None else 1
-        controller, label = GroupedController(agent.policy.act, [configuration], vessels), configuration.name
+        if config.episodes is not None:  # the agent sails the same starts beside the trees: a paired comparison
+            from dockxai.evaluation.models import Configuration
+
+            groups = [configuration, Configuration("agent")]
+            controller = GroupedController(agent.policy.act, groups, config.episodes)
+            inputs = [agent.path] if agent.path else []
+            return _many(config, data, controller, configuration.name, inputs, quiet, paired=True)
+        controller, label = GroupedController(agent.policy.act, [configuration], 1), configuration.name
     inputs = [agent.path] if agent.path else []
     if config.episodes is not None:
         return _many(config, data, controller, label, inputs, quiet)
@@ -176,24 +194,48 @@ def _one(config: Config, data: DataDir, controller: Any, label: str, inputs: lis
                           float(result.least_d_obs[0]), trace_path)
 
 
-def _many(config: Config, data: DataDir, controller: Any, label: str, inputs: list[Path], quiet: bool) -> EpisodesSummary:
-    """`config.episodes` random starts of the phase, batched; writes one row per episode."""
+def _many(config: Config, data: DataDir, controller: Any, label: str, inputs: list[Path], quiet: bool,
+          paired: bool = False) -> EpisodesSummary:
+    """`config.episodes` random starts of the phase, batched; writes one row per episode. With
+    `paired`, the controller drives two groups (trees, then the agent) over the same starts."""
+    from dockxai.evaluation.depth_choice import Outcome, paired_verdict
     from dockxai.evaluation.metrics import rate_summary
     from dockxai.simulation.phases import start_region
     from dockxai.simulation.rollout import rollout
 
     eta, nu, target = start_region(config.phase).sample(np.random.default_rng(config.seed), config.episodes)
+    groups = 2 if paired else 1
     with progress_bar(quiet=quiet) as bar:
-        task = bar.add_task(f"{config.episodes} episodes", total=config.seconds, status=label)
-        result = rollout(controller, eta, nu, target, config.seconds, record=False,
-                         on_step=lambda k: bar.update(task, completed=k))
-    record = provenance("simulate", parameters={"episodes": config.episodes, "phase": config.phase,
+        task = bar.add_task(f"{config.episodes} episodes", total=config.seconds,
+                            status=label + (" and the agent" if paired else ""))
+        result = rollout(controller, np.tile(eta, (groups, 1)), np.tile(nu, (groups, 1)), np.tile(target, (groups, 1)),
+                         config.seconds, record=False, on_step=lambda k: bar.update(task, completed=k))
+    n = config.episodes
+    mine = slice(0, n)
+    record = provenance("simulate", parameters={"episodes": n, "phase": config.phase,
                                                 "seconds": config.seconds, "controller": label},
                         seed=config.seed, inputs=inputs)
-    path = data.simulate_episodes.write(episode_table(eta, nu, result), record)
-    mean_time = float(np.nanmean(result.time_to_dock)) if result.docked.any() else float("nan")
-    return EpisodesSummary(config.episodes, config.phase, config.seconds, rate_summary(result.collided),
-                           rate_summary(result.docked), mean_time, path)
+    path = data.simulate_episodes.write(episode_table(eta, nu, _group(result, mine)), record)
+    mean_time = float(np.nanmean(result.time_to_dock[mine])) if result.docked[mine].any() else float("nan")
+    agent = None
+    if paired:
+        theirs = slice(n, 2 * n)
+        collided, docked = rate_summary(result.collided[theirs]), rate_summary(result.docked[theirs])
+        verdict = paired_verdict(Outcome(result.collided[mine], result.docked[mine]),
+                                 Outcome(result.collided[theirs], result.docked[theirs]))
+        agent = {"collided": collided["rate"], "collided_low": collided["low"], "collided_high": collided["high"],
+                 "docked": docked["rate"], "docked_low": docked["low"], "docked_high": docked["high"], **verdict}
+    return EpisodesSummary(n, config.phase, config.seconds, rate_summary(result.collided[mine]),
+                           rate_summary(result.docked[mine]), mean_time, path, agent)
+
+
+def _group(result: Rollout, rows: slice) -> Rollout:
+    """The per-vessel outcomes of some vessels of a rollout (no traces)."""
+    from dataclasses import replace
+
+    return replace(result, collided=result.collided[rows], docked=result.docked[rows],
+                   time_to_dock=result.time_to_dock[rows], least_d_obs=result.least_d_obs[rows],
+                   returns=result.returns[rows])
 
 
 def trace_frame(result: Rollout, vessel: int = 0) -> pd.DataFrame:
