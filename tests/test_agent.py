@@ -229,7 +229,7 @@ def test_sb3_adapter_resets_finished_vessels_in_the_same_step():
 
     venv = DockingSB3VecEnv(3, start_region("LP2"), max_episode_steps=5, reward=RewardConfig(), seed=0)
     first = venv.reset()
-    for step in range(5):
+    for _ in range(5):
         venv.step_async(np.zeros((3, 5)))
         observation, reward, done, infos = venv.step_wait()
     assert done.all() and reward.shape == (3,)

@@ -10,8 +10,7 @@ from sklearn.linear_model import Lasso
 from sklearn.metrics import r2_score
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
-from dockxai.trees import LEAF, LinearModelTreeRegressor, export_text, load_model, save_model
-from dockxai.trees import ort
+from dockxai.trees import LEAF, LinearModelTreeRegressor, export_text, load_model, ort, save_model
 from dockxai.trees.ort import OptimalTreeRegressor
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))

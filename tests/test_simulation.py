@@ -14,7 +14,7 @@ from gymnasium.utils.env_checker import check_env
 from gymnasium.vector import AutoresetMode, VectorEnv
 
 from dockxai import ACTION_COLUMNS, STATE_COLUMNS
-from dockxai.simulation import ENV_ID, BERTH, DockingCore, DockingEnv, DockingVectorEnv, Harbour, observe, start_region
+from dockxai.simulation import BERTH, ENV_ID, DockingCore, DockingEnv, DockingVectorEnv, Harbour, observe, start_region
 from dockxai.simulation.core import DockingCriterion, RewardConfig
 from dockxai.simulation.vessel import (
     ACTION_HIGH,
@@ -40,7 +40,8 @@ def replay(trajectory: pd.DataFrame, actions: pd.DataFrame) -> tuple[np.ndarray,
     """Feed the recorded actions open loop from the first recorded state: (poses, observations)."""
     core = DockingCore(1)
     first = trajectory.iloc[0]
-    core.reset(slice(None), first[["eta_x", "eta_y", "eta_psi"]].to_numpy()[None], first[["nu_u", "nu_v", "nu_r"]].to_numpy()[None], RECORDED_BERTH)
+    eta, nu = first[["eta_x", "eta_y", "eta_psi"]].to_numpy()[None], first[["nu_u", "nu_v", "nu_r"]].to_numpy()[None]
+    core.reset(slice(None), eta, nu, RECORDED_BERTH)
     normalized = normalized_actions(actions[["f_1", "f_2", "f_3", "a_1", "a_2"]].to_numpy())
     poses, observations = [core.eta[0].copy()], [core.observe()[0]]
     for k in range(1, len(trajectory)):
@@ -127,7 +128,7 @@ def test_hull_pushed_into_the_quay_collides_and_the_berth_does_not():
         if truncated:
             break
     env.reset(options={"state": [x, y, psi, 0.0, 0.0, 0.0]})
-    for step in range(200):  # full sideways thrust towards port: towards the quay
+    for _ in range(200):  # full sideways thrust towards port: towards the quay
         observation, reward, terminated, _, _ = env.step(np.array([1.0, 1.0, -1.0, -1.0, -1.0]))
         if terminated:
             break

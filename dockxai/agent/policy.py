@@ -121,7 +121,8 @@ def load_policy(path: str | Path | None = None) -> AgentFile:
         metadata = json.loads(document["metadata"])
         state = document["state"]
     except Exception as error:  # torch raises many kinds for a bad file
-        raise DockxaiError(f"{path} is not a readable dockxai agent file ({type(error).__name__}); retrain or re-export it") from None
+        raise DockxaiError(f"{path} is not a readable dockxai agent file ({type(error).__name__}); "
+                           "retrain or re-export it") from None
     if header.get("format") != POLICY_FORMAT or header.get("version") != POLICY_VERSION:
         raise DockxaiError(f"{path} is not a dockxai agent file of version {POLICY_VERSION}")
     try:

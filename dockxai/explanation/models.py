@@ -224,7 +224,7 @@ class HingeTree:
         gradient = np.zeros(self.input_min.shape[0])
         for i in range(self.depth):
             for k in range(i + 1):
-                others = math.prod(abs(h[l]) for l in range(i + 1) if l != k)
+                others = math.prod(abs(h[level]) for level in range(i + 1) if level != k)
                 gradient += self.leaf_coef[leaf, i] * others * slopes[k]
         return gradient
 

@@ -8,8 +8,8 @@ right otherwise (NaN goes right). A leaf predicts `intercept + coef @ x` for eac
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
 from collections.abc import Iterator
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
