@@ -128,7 +128,7 @@ def test_hull_pushed_into_the_quay_collides_and_the_berth_does_not():
         if truncated:
             break
     env.reset(options={"state": [x, y, psi, 0.0, 0.0, 0.0]})
-    for _ in range(200):  # full sideways thrust towards port: towards the quay
+    for step in range(200):  # noqa: B007 (read after the loop). Full sideways thrust towards port, the quay
         observation, reward, terminated, _, _ = env.step(np.array([1.0, 1.0, -1.0, -1.0, -1.0]))
         if terminated:
             break
