@@ -126,7 +126,9 @@ def test_parameters_are_checked():
     with pytest.raises(ValueError, match="operators must be a non-empty subset"):
         SymbolicRegressor(operators=("add", "sin")).fit(X, y)
     with pytest.raises(ValueError, match="max_length"):
-        SymbolicRegressor(max_length=0).fit(X, y)
+        SymbolicRegressor(max_length=2).fit(X, y)
+    with pytest.raises(ValueError, match="feature name 'a b' must be an identifier"):
+        SymbolicRegressor().fit(pd.DataFrame(X, columns=["a b", "c"]), y)
     with pytest.raises(ValueError, match="both X_val and y_val"):
         SymbolicRegressor().fit(X, y, X_val=X)
 

@@ -90,7 +90,7 @@ class Expression:
         names = tuple(self.feature_names)
         values = np.array(self.values, dtype=np.float64).reshape(-1)
         features = np.array(self.features, dtype=np.int64).reshape(-1)
-        _check_feature_names(names)
+        check_feature_names(names)
         if not 1 <= len(ops) <= MAX_NODES:
             raise ValueError(f"an expression needs 1 to {MAX_NODES} nodes, got {len(ops)}")
         if values.shape != (len(ops),) or features.shape != (len(ops),):
@@ -132,7 +132,7 @@ class Expression:
     def from_nodes(cls, nodes: Iterable[Sequence[Any]], feature_names: Sequence[str]) -> Expression:
         """Build from postfix nodes such as `[("var", "u"), ("const", 2.0), ("mul",), ("tanh",)]`."""
         names = tuple(feature_names)
-        _check_feature_names(names)
+        check_feature_names(names)
         position = {name: index for index, name in enumerate(names)}
         ops, values, features = [], [], []
         for index, node in enumerate(nodes):
@@ -393,7 +393,7 @@ def parse_infix(text: str, feature_names: Sequence[str]) -> Expression:
     if len(text) > _MAX_TEXT:
         raise ValueError(f"the expression text has {len(text)} characters, more than {_MAX_TEXT}")
     names = tuple(feature_names)
-    _check_feature_names(names)
+    check_feature_names(names)
     return Expression.from_nodes(_Parser(text, set(names)).parse(), names)
 
 
@@ -496,7 +496,8 @@ def _finite(text: str, position: int) -> float:
 
 # ----- helpers -----
 
-def _check_feature_names(names: tuple[Any, ...]) -> None:
+def check_feature_names(names: tuple[Any, ...]) -> None:
+    """Raise ValueError unless `names` are distinct identifiers that are not operator names."""
     if not names:
         raise ValueError("an expression needs at least one feature name")
     for name in names:

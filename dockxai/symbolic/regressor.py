@@ -23,7 +23,7 @@ from sklearn.utils import check_random_state
 from sklearn.utils._param_validation import Interval
 from sklearn.utils.validation import check_is_fitted, validate_data
 
-from dockxai.symbolic.expression import MAX_NODES, OPERATORS, Expression
+from dockxai.symbolic.expression import MAX_NODES, OPERATORS, Expression, check_feature_names
 from dockxai.symbolic.simplify import simplify as simplify_expression
 
 ENGINE = "pyoperon"
@@ -95,7 +95,7 @@ class SymbolicRegressor(RegressorMixin, BaseEstimator):
 
     _parameter_constraints: dict = {
         "operators": [list, tuple],
-        "max_length": [Interval(Integral, 1, MAX_NODES, closed="both")],
+        "max_length": [Interval(Integral, 3, MAX_NODES, closed="both")],
         "max_depth": [Interval(Integral, 1, 100, closed="both")],
         "population_size": [Interval(Integral, 2, None, closed="left")],
         "generations": [Interval(Integral, 1, None, closed="left")],
@@ -151,6 +151,7 @@ class SymbolicRegressor(RegressorMixin, BaseEstimator):
         if X_val is not None:
             validation = validate_data(self, X_val, y_val, y_numeric=True, dtype=np.float64, reset=False)
         names = tuple(str(name) for name in getattr(self, "feature_names_in_", [f"x{i}" for i in range(X.shape[1])]))
+        check_feature_names(names)  # before the search, not after
         seed = self._seed()
         engine = self._engine(seed)
         rows = np.arange(X.shape[0])
