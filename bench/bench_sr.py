@@ -97,8 +97,8 @@ def part_known() -> None:
     rows = []
     for evaluations in (KNOWN_EVALUATIONS, 50_000):
         for seed in (0, 1, 2):
-            model, wall, cpu = timed(lambda: SymbolicRegressor(population_size=200, max_evaluations=evaluations,
-                                                               max_length=24, random_state=seed).fit(X, y, X_val, y_val))
+            regressor = SymbolicRegressor(population_size=200, max_evaluations=evaluations, max_length=24, random_state=seed)
+            model, wall, cpu = timed(lambda regressor=regressor: regressor.fit(X, y, X_val, y_val))
             rows.append(row("pyoperon", evaluations, seed, wall, cpu, regression_r2((X_test, y_test), model.predict),
                             model.best_.length, str(model.best_)))
         if evaluations == KNOWN_EVALUATIONS:

@@ -15,8 +15,8 @@ than imported, so that this package depends on no stage or storage module.
 from __future__ import annotations
 
 import hashlib
-import math
 import json
+import math
 import os
 import tempfile
 from collections.abc import Mapping

@@ -318,7 +318,7 @@ def pareto_front(candidates: list[Expression], X: np.ndarray, y: np.ndarray, max
             scored.append((expression.length, mse, order, expression))
     front: list[Expression] = []
     best = math.inf
-    for length, mse, _, expression in sorted(scored, key=lambda item: item[:3]):
+    for _, mse, _, expression in sorted(scored, key=lambda item: item[:3]):
         if mse < best:
             front.append(expression)
             best = mse
