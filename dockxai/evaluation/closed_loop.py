@@ -127,10 +127,19 @@ def summarize(outcomes: pd.DataFrame, configurations: list[Configuration], *, ag
     return pd.DataFrame(rows, columns=list(CLOSED_LOOP_COLUMNS)).astype({"passes": bool})
 
 
-def uniform_sets(library: ModelLibrary, kind: str = "ort") -> list[Configuration]:
+JOINT_KINDS = ("ort", "dagger-ort", "dagger-lmt")
+"""Per-action kinds whose trees of one depth are also sailed driving all five actions."""
+
+
+def uniform_sets(library: ModelLibrary, kinds: Sequence[str] = JOINT_KINDS) -> list[Configuration]:
     """`<kind>:all:<d>`: the trees of one depth driving every action, for each depth fitted for all five."""
-    common = sorted(set.intersection(*(set(library.available(kind, a)) for a in ACTION_COLUMNS)))
-    return [Configuration(f"{kind}:all:{d}", {a: library.get(kind, a, d) for a in ACTION_COLUMNS}) for d in common]
+    sets = []
+    for kind in kinds:
+        if kind not in MODEL_KINDS:
+            continue
+        common = sorted(set.intersection(*(set(library.available(kind, a)) for a in ACTION_COLUMNS)))
+        sets += [Configuration(f"{kind}:all:{d}", {a: library.get(kind, a, d) for a in ACTION_COLUMNS}) for d in common]
+    return sets
 
 
 def depth_set(library: ModelLibrary, depths: dict[str, int], name: str, kind: str = "ort") -> Configuration:
