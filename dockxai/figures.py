@@ -9,6 +9,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from dockxai import ACTION_COLUMNS, STATE_COLUMNS  # noqa: E402
 from dockxai.simulation.harbour import Harbour  # noqa: E402
@@ -139,6 +140,8 @@ def depth_curves(best, closed: dict, action: str, thesis_r2, thesis_collisions, 
     right.set_title(f"{action}: closed loop")
     right.grid(alpha=0.3)
     right.legend(fontsize=8)
+    for ax in (left, right):
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     figure.tight_layout()
     return save_figure(figure, path)
 
