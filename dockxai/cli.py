@@ -18,7 +18,7 @@ from typer.exceptions import Abort, TyperException
 from dockxai import __version__
 from dockxai.errors import DockxaiError
 from dockxai.layout import DataDir
-from dockxai.stages import collect, evaluate, fit_lmt, fit_nnrt, fit_ort, report, simulate, train_agent
+from dockxai.stages import collect, evaluate, explain, fit_lmt, fit_nnrt, fit_ort, report, simulate, train_agent
 from dockxai.stages._config import field_docs, number_list, parse_names, parse_numbers
 from dockxai.stages._output import Output
 
@@ -217,6 +217,26 @@ def report_command(context: typer.Context) -> None:
     """Write DATA_DIR/report/index.html and report.md from the stage outputs (nothing is refitted)."""
     options = settings(context)
     show(report.run(report.Config(), options.data, quiet=options.quiet).output())
+
+
+@app.command("explain")
+def explain_command(
+    context: typer.Context,
+    model: str = typer.Argument(..., metavar="MODEL", help=field_docs(explain.Config)["model"]),
+    state: str = option(explain.Config, "state"),
+    episode: int = option(explain.Config, "episode"),
+    t: int = option(explain.Config, "t", "--t"),
+    trace: Path = option(explain.Config, "trace"),
+    configuration: str = option(explain.Config, "configuration"),
+    background: int = option(explain.Config, "background"),
+    as_json: bool = option(explain.Config, "as_json", "--json"),
+    agent: Path = option(explain.Config, "agent"),
+) -> None:
+    """Explain one decision of a fitted model: path, leaf terms, eq. 2.29 importances, Shapley values, the agent's action."""
+    options = settings(context)
+    config = explain.Config(model=model, state=state, episode=episode, t=t, trace=trace, configuration=configuration,
+                            background=background, as_json=as_json, agent=agent, seed=options.seed)
+    show(explain.run(config, options.data, quiet=options.quiet).output())
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -1,0 +1,288 @@
+"""`dockxai explain`: why does a fitted model give this action here, and what does the agent do?
+
+One state, taken from `--state` (the nine states by name, raw units), from the episodes table
+(`--episode E --t T`) or from a trace (`--trace PATH --t T`: `simulate/trace.parquet` or
+evaluate's `evaluation/scenarios.parquet`), is explained for every action the model drives: the
+path of splits, the leaf's formula split into terms that sum with the intercept to the
+prediction, thesis eq. 2.29's importances, exact Shapley values against a seeded sample of
+training states, and the agent's action beside the model's. `dockxai.explanation` does the work;
+this stage finds the model, the state, the background and the agent.
+
+MODEL is named as elsewhere in the CLI: `ort:f3:3` (kind:action:depth), `ort:all:3` (the five
+ORTs of depth 3), `nnrt:f1:2`, `lmt` (one tree, all five actions) or `lmt:f3`; any kind of
+`dockxai.layout.MODEL_KINDS` (e.g. `dagger-ort:f3:3`) is read the same way.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from dockxai import ACTION_COLUMNS, STATE_COLUMNS
+from dockxai.errors import DockxaiError
+from dockxai.layout import MODEL_KINDS, TABLES, DataDir, TableFile
+from dockxai.stages._config import at_least, check_agent
+from dockxai.stages._output import Output
+
+if TYPE_CHECKING:
+    import numpy as np
+    import pandas as pd
+
+    from dockxai.explanation import StateExplanation
+
+_DEPTH = re.compile(r"[0-9]{1,3}")
+"""A depth as MODEL spells it: ASCII digits only (`int` would also read '³' or '٣')."""
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """A MODEL argument read: the kind, the actions it covers (ACTION_COLUMNS order) and the
+    depth (None for a kind with one file for all actions, such as the LMT)."""
+
+    kind: str
+    actions: tuple[str, ...]
+    depth: int | None
+
+    @property
+    def label(self) -> str:
+        """The canonical name: `lmt`, `lmt:f3`, `ort:f3:3`, `ort:all:3`."""
+        action = "all" if self.actions == ACTION_COLUMNS else self.actions[0]
+        if self.depth is None:
+            return self.kind if action == "all" else f"{self.kind}:{action}"
+        return f"{self.kind}:{action}:{self.depth}"
+
+
+def parse_model(text: str) -> ModelSpec:
+    """'ort:f3:3', 'ort:all:3', 'lmt', 'lmt:f3', 'nnrt:a1:2' -> ModelSpec.
+
+    Any text that is not such a name raises DockxaiError with one line naming the problem.
+    """
+    parts = text.strip().lower().split(":")
+    example = "e.g. ort:f3:3, ort:all:3, nnrt:f1:2, lmt or lmt:f3"
+    kind = MODEL_KINDS.get(parts[0])
+    if kind is None:
+        raise DockxaiError(f"unknown model kind {parts[0]!r} in MODEL {text!r}; valid kinds: "
+                           f"{', '.join(MODEL_KINDS)} ({example})")
+    shape = f"{kind.name}:ACTION:DEPTH" if kind.per_action else f"{kind.name} or {kind.name}:ACTION"
+    if (len(parts) != 3) if kind.per_action else (len(parts) > 2):
+        raise DockxaiError(f"MODEL {text!r} is not {shape} ({example})")
+    action = parts[1] if len(parts) > 1 else "all"
+    if action != "all" and action not in ACTION_COLUMNS:
+        raise DockxaiError(f"unknown action {action!r} in MODEL {text!r}; valid: {', '.join(ACTION_COLUMNS)}, all")
+    depth = None
+    if kind.per_action:
+        if not _DEPTH.fullmatch(parts[2]) or int(parts[2]) < 1:
+            raise DockxaiError(f"depth {parts[2]!r} in MODEL {text!r} is not a whole number >= 1 ({example})")
+        depth = int(parts[2])
+    return ModelSpec(kind.name, ACTION_COLUMNS if action == "all" else (action,), depth)
+
+
+@dataclass(frozen=True)
+class Config:
+    """One model explained at one state; the state comes from exactly one of --state, --episode
+    with --t, or --trace with --t."""
+
+    model: str = "lmt"
+    """Fitted model: ort:f3:3 (kind:action:depth), ort:all:3 (all five actions), nnrt:f1:2, lmt or lmt:f3."""
+    state: str = ""
+    """The state by name in raw units (m, m/s, rad): x_tilde=...,y_tilde=...,l=...,u=...,v=...,r=...,d_obs=...,
+    psi_tilde_obs=...,psi_tilde=... (all nine)."""
+    episode: int | None = None
+    """Episode of the episodes table whose state at --t is explained."""
+    t: int | None = None
+    """Second of the episode (--episode) or of the trace (--trace)."""
+    trace: Path | None = None
+    """Trace whose state at --t is explained: simulate/trace.parquet or evaluation/scenarios.parquet."""
+    configuration: str = ""
+    """Configuration of a scenarios trace that holds several (e.g. agent, ort:f3:8)."""
+    background: int = 100
+    """Training states drawn (seeded by --seed) as the Shapley values' background; 0 skips them."""
+    as_json: bool = False
+    """Print one JSON document (NaN as null) instead of text."""
+    agent: Path | None = None
+    """Agent file whose action is shown beside the model's (default: the shipped agent)."""
+    seed: int = 0
+    """Seed of the background sample."""
+
+    def __post_init__(self) -> None:
+        parse_model(self.model)
+        check_agent(self.agent)
+        at_least("background", self.background, 0)
+        given = [name for name, value in (("--state", self.state), ("--episode", self.episode),
+                                          ("--trace", self.trace)) if value not in (None, "")]
+        if len(given) != 1:
+            what = "none" if not given else " and ".join(given)
+            raise DockxaiError(f"give the state by exactly one of --state NAME=VALUE,..., --episode E --t T or "
+                               f"--trace PATH --t T (got {what})")
+        if self.state and self.t is not None:
+            raise DockxaiError("--t picks a second of --episode or --trace; --state gives the state itself")
+        if not self.state and self.t is None:
+            raise DockxaiError(f"{given[0]} needs --t T, the second whose state is explained")
+        if self.configuration and self.trace is None:
+            raise DockxaiError("--configuration picks a configuration of a --trace; pass --trace PATH too")
+        for name in ("episode", "t"):
+            if getattr(self, name) is not None:
+                at_least(name, getattr(self, name), 0)
+        if self.state:
+            self.state_vector()
+
+    @property
+    def spec(self) -> ModelSpec:
+        return parse_model(self.model)
+
+    def state_vector(self) -> np.ndarray:
+        """The --state text as a (9,) raw state in STATE_COLUMNS order."""
+        from dockxai.explanation import parse_state
+
+        try:
+            return parse_state(self.state, STATE_COLUMNS)
+        except ValueError as error:
+            raise DockxaiError(f"--state: {error}") from None
+
+
+@dataclass(frozen=True)
+class Source:
+    """Where the explained state came from."""
+
+    kind: str
+    """`state` (--state), `episode` (the episodes table) or `trace`."""
+    path: Path | None = None
+    episode: int | None = None
+    t: int | None = None
+    configuration: str | None = None
+
+    def describe(self) -> str:
+        if self.kind == "state":
+            return "state given by --state"
+        if self.kind == "episode":
+            return f"state of episode {self.episode} at t = {self.t} s ({self.path})"
+        of = f", configuration {self.configuration}" if self.configuration else ""
+        return f"state at t = {self.t} s of the trace {self.path}{of}"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.kind, "path": None if self.path is None else str(self.path), "episode": self.episode,
+                "t": self.t, "configuration": self.configuration}
+
+
+@dataclass(frozen=True)
+class Summary:
+    """The explanation and where its state came from; `output()` is text or one JSON document."""
+
+    explanation: StateExplanation
+    source: Source
+    as_json: bool = False
+
+    def document(self) -> dict[str, Any]:
+        """`StateExplanation.to_dict()` with the state's `source`: plain JSON, NaN as None."""
+        return {**self.explanation.to_dict(), "source": self.source.to_dict()}
+
+    def output(self) -> Output:
+        if self.as_json:
+            return [json.dumps(self.document(), indent=2, allow_nan=False)]
+        from dockxai.explanation import render_text
+
+        return [self.source.describe(), render_text(self.explanation).rstrip("\n")]
+
+
+def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
+    """Load the model(s) MODEL names, read the state, draw the background, ask the agent, explain."""
+    import numpy as np
+
+    from dockxai.agent.policy import load_policy, use_one_thread
+    from dockxai.evaluation.models import ModelLibrary
+    from dockxai.explanation import StateExplanation, background_sample, explain_state
+
+    spec = config.spec
+    groups = _models(spec, ModelLibrary(data))
+    episodes = data.episodes.read() if config.episode is not None or config.background > 0 else None
+    state, source = _state(config, data, episodes)
+    background = None
+    if config.background > 0:
+        train = episodes[episodes["split"] == "train"]
+        if train.empty:
+            raise DockxaiError(f"{data.episodes.path} has no training rows for the Shapley background; "
+                               "rerun `dockxai collect`, or pass --background 0")
+        background = background_sample(train[list(STATE_COLUMNS)].to_numpy(), config.background, seed=config.seed)
+    agent = load_policy(config.agent)
+    use_one_thread()
+    explained = []
+    for label, estimator, actions in groups:
+        try:
+            result = explain_state(estimator, state, background=background, agent=agent.policy.act,
+                                   actions=actions, label=label)
+        except ValueError as error:  # a model file whose outputs do not match its name
+            raise DockxaiError(f"{label}: {error}; refit it with `{data.model_made_by(spec.kind, actions[0])}`") from None
+        explained += [replace(action, kind=spec.kind) for action in result.actions]
+    explanation = StateExplanation(model=spec.label, kind=spec.kind, feature_names=STATE_COLUMNS,
+                                   state=tuple(np.asarray(state, dtype=float).tolist()), actions=tuple(explained))
+    return Summary(explanation, source, config.as_json)
+
+
+def _models(spec: ModelSpec, library: Any) -> list[tuple[str, Any, tuple[str, ...]]]:
+    """(label, estimator, actions it explains) per model file; one file for all actions (the LMT)
+    gives one group. Raises the library's one-line error for a model that is not fitted."""
+    if spec.depth is None:
+        model = library.get(spec.kind, spec.actions[0])
+        return [(spec.label, model.estimator, spec.actions)]
+    models = [library.get(spec.kind, action, spec.depth) for action in spec.actions]
+    return [(model.ref.label, model.estimator, (model.action,)) for model in models]
+
+
+def _state(config: Config, data: DataDir, episodes: pd.DataFrame | None) -> tuple[np.ndarray, Source]:
+    if config.state:
+        return config.state_vector(), Source("state")
+    if config.episode is not None:
+        return _episode_state(episodes, config.episode, config.t, data.episodes.path), \
+            Source("episode", data.episodes.path, config.episode, config.t)
+    return _trace_state(config, data)
+
+
+def _episode_state(episodes: pd.DataFrame, episode: int, t: int, path: Path) -> np.ndarray:
+    rows = episodes[episodes["episode"] == episode]
+    if rows.empty:
+        held = sorted(set(episodes["episode"]))
+        have = f"episodes {held[0]}..{held[-1]}" if held else "no episodes"
+        raise DockxaiError(f"episode {episode} is not in {path} (it holds {have}); pick one of those with --episode")
+    row = rows[rows["t"] == t]
+    if row.empty:
+        raise DockxaiError(f"episode {episode} has no row at t = {t} in {path} (its seconds run {rows['t'].min()}.."
+                           f"{rows['t'].max()}; the state after a collision has no row); pick one with --t")
+    return row[list(STATE_COLUMNS)].to_numpy(dtype=float)[0]
+
+
+def _trace_state(config: Config, data: DataDir) -> tuple[np.ndarray, Source]:
+    """The state at --t of a simulate trace or of one configuration of evaluate's scenarios table."""
+    from dockxai.storage import read_table
+
+    path = Path(config.trace)
+    made_by = "dockxai simulate` (simulate/trace.parquet) or `dockxai evaluate` (evaluation/scenarios.parquet"
+    if not path.is_file():
+        raise DockxaiError(f"trace {path} not found; write one with `{made_by})")
+    scenarios = "configuration" in read_table(path, made_by=made_by + ")").columns
+    name = "scenarios" if scenarios else "simulate_trace"
+    frame = TableFile(data, TABLES[name], path, TABLES[name].made_by).read()  # checks the schema
+    chosen = None
+    if scenarios:
+        held = list(dict.fromkeys(frame["configuration"]))
+        if config.configuration:
+            if config.configuration not in held:
+                raise DockxaiError(f"{path} has no configuration {config.configuration!r}; it holds "
+                                   f"{', '.join(held) or 'none'}")
+            chosen = config.configuration
+        elif len(held) == 1:
+            chosen = held[0]
+        else:
+            raise DockxaiError(f"{path} holds {len(held)} configurations ({', '.join(held)}); pick one with "
+                               "--configuration")
+        frame = frame[frame["configuration"] == chosen]
+    elif config.configuration:
+        raise DockxaiError(f"{path} is a simulate trace of one run; --configuration goes with evaluate's scenarios "
+                           "table")
+    row = frame[frame["t"] == config.t]
+    if row.empty:
+        span = f"seconds {frame['t'].min()}..{frame['t'].max()}" if len(frame) else "no rows"
+        raise DockxaiError(f"t = {config.t} is beyond the trace {path} (it holds {span}); pick one with --t")
+    return row[list(STATE_COLUMNS)].to_numpy(dtype=float)[0], Source("trace", path, None, config.t, chosen)
