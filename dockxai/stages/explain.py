@@ -228,6 +228,11 @@ def _models(spec: ModelSpec, library: Any) -> list[tuple[str, Any, tuple[str, ..
         model = library.get(spec.kind, spec.actions[0])
         return [(spec.label, model.estimator, spec.actions)]
     models = [library.get(spec.kind, action, spec.depth) for action in spec.actions]
+    for model in models:
+        drives = getattr(model.estimator, "output_names_", None)
+        if drives is not None and list(drives) != [model.action]:
+            raise DockxaiError(f"{model.ref.path} was fitted on {', '.join(map(str, drives))}, not {model.action}; "
+                               f"refit it with `{library.data.model_made_by(spec.kind, model.action)}`")
     return [(model.ref.label, model.estimator, (model.action,)) for model in models]
 
 
@@ -258,10 +263,10 @@ def _trace_state(config: Config, data: DataDir) -> tuple[np.ndarray, Source]:
     from dockxai.storage import read_table
 
     path = Path(config.trace)
-    made_by = "dockxai simulate` (simulate/trace.parquet) or `dockxai evaluate` (evaluation/scenarios.parquet"
     if not path.is_file():
-        raise DockxaiError(f"trace {path} not found; write one with `{made_by})")
-    scenarios = "configuration" in read_table(path, made_by=made_by + ")").columns
+        raise DockxaiError(f"trace {path} not found; write one with `dockxai simulate` (simulate/trace.parquet) "
+                           "or `dockxai evaluate` (evaluation/scenarios.parquet)")
+    scenarios = "configuration" in read_table(path, made_by="dockxai simulate` or `dockxai evaluate").columns
     name = "scenarios" if scenarios else "simulate_trace"
     frame = TableFile(data, TABLES[name], path, TABLES[name].made_by).read()  # checks the schema
     chosen = None
