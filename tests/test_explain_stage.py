@@ -272,6 +272,11 @@ def test_trace_errors_are_one_line(data_dir, run_cli, tmp_path):
     assert "holds 2 configurations (agent, ort:f3:2); pick one with --configuration" in err
     err = fails(run_cli, data_dir, "lmt", "--trace", str(scenarios), "--t", "1", "--configuration", "lmt:all")
     assert "has no configuration 'lmt:all'; it holds agent, ort:f3:2" in err
+    holed = simulate_trace(12)
+    holed.loc[4, "d_obs"] = np.nan
+    holed_path = DataDir(tmp_path / "holed").simulate_trace.write(holed, provenance("simulate", seed=0))
+    err = fails(run_cli, data_dir, "lmt", "--trace", str(holed_path), "--t", "4")
+    assert f"the state at t = 4 s of the trace {holed_path} has non-finite d_obs; pick another state" in err
     stale = tmp_path / "stale.parquet"
     simulate_trace().drop(columns=["d_obs"]).to_parquet(stale)
     assert "missing column 'd_obs'; rerun `dockxai simulate`" in fails(run_cli, data_dir, "lmt", "--trace", str(stale),
@@ -295,7 +300,9 @@ def test_missing_fits_and_misfiled_models_name_the_fit_command(data_dir, run_cli
 def test_the_background_needs_the_episodes_table_unless_it_is_skipped(data_dir, run_cli, tmp_path):
     (tmp_path / "models").mkdir()
     shutil.copy(data_dir / "models" / "lmt.json", tmp_path / "models" / "lmt.json")
-    assert "episodes.parquet: file not found; run `dockxai collect` first" in fails(run_cli, tmp_path, "lmt", "--state", FULL)
+    err = fails(run_cli, tmp_path, "lmt", "--state", FULL)
+    assert "episodes.parquet not found: the Shapley background is drawn from its training rows" in err
+    assert "run `dockxai collect` first, or pass --background 0" in err
     code, out, err = run_cli("--data-dir", str(tmp_path), "explain", "lmt", "--state", FULL, "--background", "0", "--json")
     assert code == 0, err
     assert all(a["shapley"] is None and a["agent_action"] is not None for a in json.loads(out)["actions"])

@@ -31,6 +31,7 @@ if TYPE_CHECKING:
     import numpy as np
     import pandas as pd
 
+    from dockxai.evaluation.models import ModelLibrary
     from dockxai.explanation import StateExplanation
 
 _DEPTH = re.compile(r"[0-9]{1,3}")
@@ -197,8 +198,14 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
 
     spec = config.spec
     groups = _models(spec, ModelLibrary(data))
+    if config.episode is None and config.background > 0 and not data.episodes.exists():
+        raise DockxaiError(f"{data.episodes.path} not found: the Shapley background is drawn from its training rows; "
+                           "run `dockxai collect` first, or pass --background 0")
     episodes = data.episodes.read() if config.episode is not None or config.background > 0 else None
     state, source = _state(config, data, episodes)
+    if not np.all(np.isfinite(state)):
+        bad = [name for name, value in zip(STATE_COLUMNS, state) if not np.isfinite(value)]
+        raise DockxaiError(f"the {source.describe()} has non-finite {', '.join(bad)}; pick another state")
     background = None
     if config.background > 0:
         train = episodes[episodes["split"] == "train"]
@@ -221,7 +228,7 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
     return Summary(explanation, source, config.as_json)
 
 
-def _models(spec: ModelSpec, library: Any) -> list[tuple[str, Any, tuple[str, ...]]]:
+def _models(spec: ModelSpec, library: ModelLibrary) -> list[tuple[str, Any, tuple[str, ...]]]:
     """(label, estimator, actions it explains) per model file; one file for all actions (the LMT)
     gives one group. Raises the library's one-line error for a model that is not fitted."""
     if spec.depth is None:
@@ -240,8 +247,8 @@ def _state(config: Config, data: DataDir, episodes: pd.DataFrame | None) -> tupl
     if config.state:
         return config.state_vector(), Source("state")
     if config.episode is not None:
-        return _episode_state(episodes, config.episode, config.t, data.episodes.path), \
-            Source("episode", data.episodes.path, config.episode, config.t)
+        source = Source("episode", data.episodes.path, config.episode, config.t)
+        return _episode_state(episodes, config.episode, config.t, data.episodes.path), source
     return _trace_state(config, data)
 
 
