@@ -66,10 +66,8 @@ class UnstablePlant:
         docked = ~collided & near[-1]
         last_away = np.where(near.all(axis=0), -1, seconds - np.argmax(~near[::-1], axis=0))
         time_to_dock = np.where(docked, last_away + 1, np.nan)
-        zeros = np.zeros((n, 3))
         return Rollout(states=states, actions=None, poses=None, rewards=None, alive=alive, collided=collided,
-                       collision_time=collision_time, docked=docked, time_to_dock=time_to_dock,
-                       least_d_obs=np.zeros(n), returns=np.zeros(n), final_eta=zeros, final_nu=zeros)
+                       docked=docked, time_to_dock=time_to_dock, least_d_obs=np.zeros(n), returns=np.zeros(n))
 
     def weigh(self, kind, rows, expert, rng):
         return np.abs(rows["x"].to_numpy())  # a stand-in: only the bookkeeping is tested with it
