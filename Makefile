@@ -23,6 +23,7 @@ EPISODES := $(DATA)/episodes.parquet
 LMT := $(DATA)/metrics/lmt.parquet
 ORT := $(foreach a,$(ACTIONS),$(DATA)/metrics/ort_$(a).parquet)
 NNRT := $(foreach a,$(ACTIONS),$(DATA)/metrics/nnrt_$(a).parquet)
+SR := $(foreach a,$(ACTIONS),$(DATA)/metrics/sr_$(a).parquet)
 EVALUATION := $(DATA)/evaluation/closed_loop.parquet
 REPORT := $(DATA)/report/index.html
 
@@ -63,10 +64,16 @@ $(DATA)/metrics/ort_%.parquet: $(EPISODES) | $(STAMP)
 $(DATA)/metrics/nnrt_%.parquet: $(EPISODES) | $(STAMP)
 	$(FIT) fit-nnrt --action $* --max-depth 4 --lambdas 1e-6
 
+# A fixed budget of evaluations per action, one engine thread each, two actions at a time (make's
+# jobs). evaluate does not read the formulas yet, so they are listed after it below: make starts them
+# only when no input of evaluate is ready, and they mostly run beside it.
+$(DATA)/metrics/sr_%.parquet: $(EPISODES) | $(STAMP)
+	$(FIT) fit-sr --action $* --evaluations 100000 --jobs 1
+
 $(EVALUATION): $(AGENT) $(LMT) $(ORT) $(NNRT) | $(STAMP)
 	$(DOCKXAI) evaluate
 
-$(REPORT): $(EVALUATION) | $(STAMP)
+$(REPORT): $(EVALUATION) $(SR) | $(STAMP)
 	$(DOCKXAI) report
 
 # Retrain the shipped agent from scratch (not part of `all`; about an hour on 2 cores).

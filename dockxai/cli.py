@@ -18,7 +18,7 @@ from typer.exceptions import Abort, TyperException
 from dockxai import __version__
 from dockxai.errors import DockxaiError
 from dockxai.layout import DataDir
-from dockxai.stages import collect, evaluate, fit_lmt, fit_nnrt, fit_ort, report, simulate, train_agent
+from dockxai.stages import collect, evaluate, fit_lmt, fit_nnrt, fit_ort, fit_sr, report, simulate, train_agent
 from dockxai.stages._config import field_docs, number_list, parse_names, parse_numbers
 from dockxai.stages._output import Output
 
@@ -194,6 +194,23 @@ def fit_nnrt_command(
                              max_epochs=max_epochs, seed=options.seed,
                              lambdas=parse_numbers("lambdas", lambdas, number_list(fit_nnrt.Config.lambdas)))
     show(fit_nnrt.run(config, options.data, quiet=options.quiet).output())
+
+
+@app.command("fit-sr")
+def fit_sr_command(
+    context: typer.Context,
+    action: str = option(fit_sr.Config, "action"),
+    max_length: int = option(fit_sr.Config, "max_length"),
+    evaluations: int = option(fit_sr.Config, "evaluations"),
+    max_samples: int = option(fit_sr.Config, "max_samples"),
+    jobs: int = option(fit_sr.Config, "jobs"),
+) -> None:
+    """Symbolic regression: a Pareto front of formulas per action; writes DATA_DIR/models/sr/ACTION/length_L.json
+    and metrics/sr_ACTION.parquet."""
+    options = settings(context)
+    config = fit_sr.Config(action=action, max_length=max_length, evaluations=evaluations, max_samples=max_samples,
+                           jobs=jobs, seed=options.seed)
+    show(fit_sr.run(config, options.data, quiet=options.quiet).output())
 
 
 @app.command("evaluate")

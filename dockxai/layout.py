@@ -8,7 +8,8 @@ the specs below by `docs/generate_schemas.py`, is what the stages write.
 
 Model files are named by kind through a small registry (`MODEL_KINDS`, extended with
 `register_model_kind`): a kind has either one file for all actions (`models/<kind>.json`) or one
-file per action and depth (`models/<kind>/<action>/depth_<d>.json`).
+file per action and number (`models/<kind>/<action>/depth_<d>.json` for trees,
+`models/sr/<action>/length_<L>.json` for the formulas of a symbolic-regression front).
 
 Importing this module is cheap (no pandas): the CLI imports it for every command.
 """
@@ -16,7 +17,7 @@ Importing this module is cheap (no pandas): the CLI imports it for every command
 from __future__ import annotations
 
 import re
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -84,7 +85,20 @@ class ModelKind:
     per_action: bool
     """One file per action and depth (True) or one file for all five actions (False)."""
     log: str | None = None
-    """Name in TABLES of its per-action search log, which has `depth`, `validation_r2` and `chosen`."""
+    """Name in TABLES of its per-action search log, which has `depth`, `validation_r2` and `chosen`
+    (or the `index` column and the `best` flag)."""
+    index: str = "depth"
+    """What numbers a per-action kind's files (`<index>_<n>.json`) and names that column of its log:
+    `depth` for trees, `length` (nodes of the expression) for `sr`."""
+    at_most: bool = False
+    """A number N asked for (`--replace f3=sr:14`) takes the largest fitted n <= N, as on a Pareto
+    front, instead of exactly N."""
+    best: str | None = None
+    """Bool column of its log flagging the member `best` stands for; None: the chosen fit with the
+    highest validation R^2."""
+    evaluated: bool = True
+    """`DataDir.find_models()` lists its files, so `evaluate` judges them; False: found only when
+    asked for by kind (`sr`, until `evaluate` judges formulas)."""
 
 
 MODEL_KINDS: dict[str, ModelKind] = {}
@@ -103,6 +117,8 @@ def register_model_kind(kind: ModelKind) -> ModelKind:
 register_model_kind(ModelKind("lmt", "dockxai fit-lmt", per_action=False))
 register_model_kind(ModelKind("ort", "dockxai fit-ort --action {action}", per_action=True, log="ort_log"))
 register_model_kind(ModelKind("nnrt", "dockxai fit-nnrt --action {action}", per_action=True, log="nnrt_metrics"))
+register_model_kind(ModelKind("sr", "dockxai fit-sr --action {action}", per_action=True, log="sr_front", index="length",
+                              at_most=True, best="best", evaluated=False))
 
 
 @dataclass(frozen=True)
@@ -112,11 +128,12 @@ class ModelRef:
     kind: str
     action: str | None
     depth: int | None
+    """The number in the file name: the depth of a tree, the length of an `sr` expression."""
     path: Path
 
     @property
     def label(self) -> str:
-        """Short name: `lmt`, `ort:f3:8`, `nnrt:a1:2`."""
+        """Short name: `lmt`, `ort:f3:8`, `nnrt:a1:2`, `sr:f3:14`."""
         return self.kind if self.action is None else f"{self.kind}:{self.action}:{self.depth}"
 
 
@@ -223,6 +240,20 @@ TABLES: dict[str, TableSpec] = {
          column("fit_seconds", "float", "time of the fit (s)"), column("epochs", "int", "epochs run after annealing"),
          column("chosen", "bool", "best validation R^2 of its depth")),
     ),
+    "sr_front": TableSpec(
+        "metrics/sr_{action}.parquet", "dockxai fit-sr --action {action}",
+        "The Pareto front of the symbolic regression of one action: one row per member, by increasing length, the "
+        "best expression found at that length (each strictly better on the training split than every shorter one); "
+        "each is saved as `models/sr/<action>/length_<L>.json`.",
+        (column("action", "str", "the action imitated"),
+         column("length", "int", "nodes of the expression (constants, variables, operators)"),
+         column("depth", "int", "depth of the expression tree (0: a single constant or variable)"),
+         column("infix", "str", "the expression, constants to 4 significant digits (exact in the model file)"),
+         *(column(f"train_{score}", "float", f"{label} on the training split")
+           for score, label in (("mae", "MAE"), ("mse", "MSE"), ("r2", "R^2"))), *_SCORES,
+         column("best", "bool", "the shortest member within the tolerance of the highest validation R^2 (`sr:best`)"),
+         column("fit_seconds", "float", "time of the action's whole search (s), the same on every row")),
+    ),
     "nnrt_loss": TableSpec(
         "metrics/nnrt_{action}_loss.parquet", "dockxai fit-nnrt --action {action}",
         "Loss curves of every NNRT fit of one action (thesis Figure 4.22).",
@@ -307,13 +338,13 @@ OTHER_FILES: tuple[tuple[str, str, str], ...] = (
     ("models/lmt.json", "dockxai fit-lmt", "the LMT (one tree for all five actions); see models.md"),
     ("models/<kind>/<action>/depth_<d>.json", "dockxai fit-ort / fit-nnrt",
      "the chosen tree of each depth for one action; see models.md"),
+    ("models/sr/<action>/length_<L>.json", "dockxai fit-sr",
+     "each expression of the action's Pareto front; see models.md"),
     ("simulate/trajectory.png, actions.png, states.png", "dockxai simulate", "plots of the one-pose episode"),
     ("agent/agent.pt, checkpoint files", "dockxai train-agent", "the trained agent (weights only; see models.md)"),
     ("report/index.html, report/report.md, report/*.png", "dockxai report", "the report and its figures"),
 )
 """Files that are not tables: (path, command, what it is), for docs/schemas.md."""
-
-_DEPTH_FILE = re.compile(r"depth_(\d+)\.json$")
 
 
 @dataclass(frozen=True)
@@ -402,6 +433,9 @@ class DataDir:
     def nnrt_metrics(self, action: str) -> TableFile:
         return self.table("nnrt_metrics", action=action)
 
+    def sr_front(self, action: str) -> TableFile:
+        return self.table("sr_front", action=action)
+
     def nnrt_loss(self, action: str) -> TableFile:
         return self.table("nnrt_loss", action=action)
 
@@ -483,33 +517,40 @@ class DataDir:
     # Models.
 
     def model(self, kind: str, action: str | None = None, depth: int | None = None) -> Path:
-        """The file of a fitted model (`action` and `depth` only for per-action kinds)."""
+        """The file of a fitted model (`action` and `depth` only for per-action kinds; `depth` is
+        the kind's `index`, the length for `sr`)."""
         if not MODEL_KINDS[kind].per_action:
             return self.models_dir / f"{kind}.json"
-        return self.models_dir / kind / str(action) / f"depth_{depth}.json"
+        return self.models_dir / kind / str(action) / f"{MODEL_KINDS[kind].index}_{depth}.json"
 
     def model_made_by(self, kind: str, action: str | None = None) -> str:
         """The command that fits a model of `kind` for `action`."""
         return MODEL_KINDS[kind].made_by.format(action=action)
 
-    def find_models(self) -> list[ModelRef]:
-        """Every fitted model file, by kind in registry order, then action and depth."""
-        return list(self._models())
+    def find_models(self, kinds: Iterable[str] | None = None) -> list[ModelRef]:
+        """Every fitted model file of `kinds` (default: the kinds `evaluate` judges), by kind in
+        registry order, then action and number."""
+        names = None if kinds is None else set(kinds)
+        return list(self._models([kind for kind in MODEL_KINDS.values()
+                                  if (kind.evaluated if names is None else kind.name in names)]))
 
-    def _models(self) -> Iterator[ModelRef]:
-        for kind in MODEL_KINDS.values():
+    def _models(self, kinds: list[ModelKind]) -> Iterator[ModelRef]:
+        for kind in kinds:
             if not kind.per_action:
                 path = self.model(kind.name)
                 if path.exists():
                     yield ModelRef(kind.name, None, None, path)
                 continue
+            pattern = re.compile(rf"{re.escape(kind.index)}_(\d+)\.json")
             for action in ACTION_COLUMNS:
                 folder = self.models_dir / kind.name / action
-                depths = sorted(int(m.group(1)) for p in folder.glob("depth_*.json") if (m := _DEPTH_FILE.search(p.name)))
-                yield from (ModelRef(kind.name, action, d, self.model(kind.name, action, d)) for d in depths)
+                numbers = sorted(int(m.group(1)) for p in folder.glob(f"{kind.index}_*.json")
+                                 if (m := pattern.fullmatch(p.name)))
+                yield from (ModelRef(kind.name, action, n, self.model(kind.name, action, n)) for n in numbers)
 
     def model_log(self, kind: str, action: str) -> TableFile:
-        """The search log of a per-action kind (depth, validation_r2, chosen per fit)."""
+        """The search log of a per-action kind (depth, validation_r2, chosen per fit; for `sr` the
+        front: length, validation_r2, best)."""
         log = MODEL_KINDS[kind].log
         if log is None:
             raise ValueError(f"model kind '{kind}' has no per-action search log")

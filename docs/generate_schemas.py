@@ -44,9 +44,9 @@ def reference() -> str:
     lines += ["## Other files", "", "| path | written by | what |", "|---|---|---|"]
     lines += [f"| {path} | `{command}` | {what} |" for path, command, what in OTHER_FILES]
     kinds = ", ".join(f"`{kind.name}` (`{_placeholders(kind.made_by)}`, "
-                      f"{'one file per action and depth' if kind.per_action else 'one file for all actions'})"
+                      f"{f'one file per action and {kind.index}' if kind.per_action else 'one file for all actions'})"
                       for kind in MODEL_KINDS.values())
-    lines += ["", f"Model kinds: {kinds}. See [models.md](models.md) for the JSON schema of tree models and the "
+    lines += ["", f"Model kinds: {kinds}. See [models.md](models.md) for the JSON schema of tree and formula models and the "
                   "agent's weights-only file.", ""]
     return "\n".join(lines)
 

@@ -1,9 +1,9 @@
-"""Fitted tree models of a data directory, and controllers assembled from them and the agent.
+"""Fitted models of a data directory, and controllers assembled from them and the agent.
 
 `ModelLibrary` loads the model files that `dockxai.layout.DataDir` finds (one tree for all five
-actions, such as the LMT, or one per action and depth, such as the ORTs); a `Configuration` says
-which model drives which action, and a `GroupedController` sails groups of vessels, each group
-under one configuration.
+actions, such as the LMT, one per action and depth, such as the ORTs, or one per action and
+length, the formulas of a symbolic-regression front); a `Configuration` says which model drives
+which action, and a `GroupedController` sails groups of vessels, each group under one configuration.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import pandas as pd
 from dockxai import ACTION_COLUMNS, STATE_COLUMNS
 from dockxai.errors import DockxaiError
 from dockxai.layout import MODEL_KINDS, DataDir, ModelRef
+from dockxai.symbolic.expression import Expression
 
 
 @dataclass
@@ -36,14 +37,22 @@ class ActionModel:
         return raw_tree(self.estimator)
 
     def predict(self, states: np.ndarray) -> np.ndarray:
-        """Normalized action (N,), clipped to [-1, 1] as the simulator does."""
+        """Normalized action (N,), clipped to [-1, 1] as the simulator does.
+
+        A non-finite prediction (a formula's unprotected division by zero, square root of a
+        negative number or overflowing exp) becomes 0, the neutral action (f1, f2 at their 15 kN
+        offset, f3 at 0 kN, both angles at 0 rad), before the clip: the sign of an infinity near a
+        pole says nothing reliable, so it is not clipped to a full action.
+        """
         if self._tree is not None:
             prediction = self._tree.predict(states)[:, self.column]
+        elif isinstance(self.estimator, Expression):  # reads the nine states in STATE_COLUMNS order (checked on load)
+            prediction = self.estimator.predict(states)
         else:
             names = getattr(self.estimator, "feature_names_in_", None)
             inputs = pd.DataFrame(states, columns=list(names)) if names is not None else states
             prediction = np.asarray(self.estimator.predict(inputs), dtype=float).reshape(len(states), -1)[:, self.column]
-        return np.clip(prediction, -1.0, 1.0)
+        return np.clip(np.where(np.isfinite(prediction), prediction, 0.0), -1.0, 1.0)
 
     def importance(self, states: np.ndarray) -> np.ndarray:
         """Feature importance of each state in its leaf's linear model (thesis eq. 2.29), (N, 9).
@@ -61,36 +70,54 @@ class ActionModel:
 
 class ModelLibrary:
     """Loads each model file once, checks that it reads the simulator's nine states, and hands
-    out one ActionModel per model and action (so the raw-unit tree is built once)."""
+    out one ActionModel per model and action (so the raw-unit tree is built once).
+
+    `refs` are the files `evaluate` judges (`DataDir.find_models()`); kinds it does not judge yet
+    (`sr`) are found when first asked for.
+    """
 
     def __init__(self, data: DataDir) -> None:
         self.data = data
         self.refs = data.find_models()
+        self._other_refs: dict[str, list[ModelRef]] = {}
         self._loaded: dict[Path, object] = {}
         self._models: dict[tuple[Path, str], ActionModel] = {}
 
+    def _refs(self, kind: str) -> list[ModelRef]:
+        if MODEL_KINDS[kind].evaluated:
+            return [r for r in self.refs if r.kind == kind]
+        if kind not in self._other_refs:
+            self._other_refs[kind] = self.data.find_models((kind,))
+        return self._other_refs[kind]
+
     def available(self, kind: str, action: str) -> list[int]:
-        return [r.depth for r in self.refs if r.kind == kind and r.action == action]
+        """The fitted depths (lengths for `sr`) of `kind` for `action`, increasing."""
+        return [r.depth for r in self._refs(kind) if r.action == action]
 
     def get(self, kind: str, action: str, depth: int | None = None) -> ActionModel:
-        """The model of `kind` driving `action` (depth for ORT and NNRT); errors list what exists."""
+        """The model of `kind` driving `action` (depth for ORT and NNRT; for `sr` the front's
+        longest expression of at most `depth` nodes); errors list what exists."""
         if kind not in MODEL_KINDS:
             raise DockxaiError(f"unknown model kind '{kind}'; valid kinds: {', '.join(MODEL_KINDS)}")
         if action not in ACTION_COLUMNS:
             raise DockxaiError(f"unknown action '{action}'; valid actions: {', '.join(ACTION_COLUMNS)}")
-        per_action = MODEL_KINDS[kind].per_action
+        spec = MODEL_KINDS[kind]
+        per_action = spec.per_action
         if not per_action:
-            refs = [r for r in self.refs if r.kind == kind]
+            refs = self._refs(kind)
             if not refs:
                 raise DockxaiError(f"no {kind.upper()} in {self.data.models_dir}; run `{self.data.model_made_by(kind)}` first")
             ref = refs[0]
         else:
-            depths = self.available(kind, action)
-            if depth not in depths:
-                have = ", ".join(map(str, depths)) if depths else "none"
-                raise DockxaiError(f"no {kind.upper()} of depth {depth} for {action} (fitted depths: {have}); "
-                                   f"run `{self.data.model_made_by(kind, action)}`")
-            ref = next(r for r in self.refs if r.kind == kind and r.action == action and r.depth == depth)
+            numbers = self.available(kind, action)
+            if spec.at_most and depth is not None:
+                depth = max((n for n in numbers if n <= depth), default=depth)
+            if depth not in numbers:
+                have = ", ".join(map(str, numbers)) if numbers else "none"
+                wanted = f"at most {depth}" if spec.at_most else str(depth)
+                raise DockxaiError(f"no {kind.upper()} of {spec.index} {wanted} for {action} (fitted {spec.index}s: "
+                                   f"{have}); run `{self.data.model_made_by(kind, action)}`")
+            ref = next(r for r in self._refs(kind) if r.action == action and r.depth == depth)
         if (ref.path, action) not in self._models:
             estimator = self._load(ref)
             outputs = getattr(estimator, "output_names_", None)
@@ -103,12 +130,21 @@ class ModelLibrary:
 
     def _load(self, ref: ModelRef) -> object:
         if ref.path not in self._loaded:
-            from dockxai.trees.export import load_model
+            if ref.kind == "sr":  # formulas have their own strict reader, which names the refit command
+                from dockxai.symbolic.persistence import load_expression
 
-            try:
-                estimator = load_model(ref.path)
-            except ValueError as error:
-                raise DockxaiError(f"{error}; refit it with `{self.data.model_made_by(ref.kind, ref.action)}`") from None
+                try:
+                    estimator = load_expression(ref.path)
+                except ValueError as error:
+                    made_by = self.data.model_made_by(ref.kind, ref.action)
+                    raise DockxaiError(str(error).replace("`dockxai fit-sr`", f"`{made_by}`")) from None
+            else:
+                from dockxai.trees.export import load_model
+
+                try:
+                    estimator = load_model(ref.path)
+                except ValueError as error:
+                    raise DockxaiError(f"{error}; refit it with `{self.data.model_made_by(ref.kind, ref.action)}`") from None
             names = getattr(estimator, "feature_names_in_", None)
             if names is not None and tuple(names) != STATE_COLUMNS:
                 raise DockxaiError(f"{ref.path} was trained on columns {', '.join(map(str, names))}, but the simulator "

@@ -2,7 +2,9 @@
 over many random starts (rates).
 
 `--replace f3=ort:8` drives action f3 by the depth-8 ORT, `all=ort:best` every action by the
-depth `evaluate` chose (or the best validation R^2), `all=lmt` every action by the LMT.
+depth `evaluate` chose (or the best validation R^2), `all=lmt` every action by the LMT,
+`f3=sr:14` f3 by the longest formula of at most 14 nodes on its symbolic-regression front and
+`all=sr:best` every action by its front's best formula.
 """
 
 from __future__ import annotations
@@ -49,7 +51,8 @@ class Config:
     phase: str = "LP4"
     """Learning phase whose starts --episodes draws."""
     replace: str = ""
-    """Trees that drive actions instead of the agent: f3=ort:8, all=ort:best, all=lmt, f1=nnrt:2."""
+    """Trees or formulas that drive actions instead of the agent: f3=ort:8, all=ort:best, all=lmt, f1=nnrt:2,
+    f3=sr:14 (longest formula of at most 14 nodes), all=sr:best."""
     seed: int = 0
     """Seed of the random starts."""
 
@@ -272,9 +275,9 @@ def episode_table(eta: np.ndarray, nu: np.ndarray, result: Rollout) -> pd.DataFr
 
 
 def parse_replacement(text: str, library: ModelLibrary, best_depths: Callable[[str, str], int]) -> Configuration:
-    """'f3=ort:8', 'all=ort:best', 'all=lmt', 'f1=nnrt:2,f2=lmt' -> a Configuration.
+    """'f3=ort:8', 'all=ort:best', 'all=lmt', 'f1=nnrt:2,f2=lmt', 'f3=sr:14' -> a Configuration.
 
-    `best_depths(kind, action)` answers the depth that `best` stands for.
+    `best_depths(kind, action)` answers the depth (the length for `sr`) that `best` stands for.
     """
     from dockxai.evaluation.models import Configuration
 
@@ -292,20 +295,23 @@ def parse_replacement(text: str, library: ModelLibrary, best_depths: Callable[[s
         for action in actions:
             depth = None
             if MODEL_KINDS[kind].per_action:
+                index = MODEL_KINDS[kind].index
                 if depth_text is None:
-                    raise DockxaiError(f"--replace {part}: {kind} needs a depth, e.g. {target}={kind}:3 or {target}={kind}:best")
+                    raise DockxaiError(f"--replace {part}: {kind} needs a {index}, "
+                                       f"e.g. {target}={kind}:3 or {target}={kind}:best")
                 if depth_text == "best":
                     depth = best_depths(kind, action)
                 elif depth_text.isdigit():
                     depth = int(depth_text)
                 else:
-                    raise DockxaiError(f"--replace {part}: depth must be a number or 'best'")
+                    raise DockxaiError(f"--replace {part}: {index} must be a number or 'best'")
             models[action] = library.get(kind, action, depth)
     return Configuration(text, models)
 
 
 def best_depth(data: DataDir, kind: str, action: str) -> int:
-    """The depth `best` stands for: evaluate's chosen ORT depth when there is one, else the fitted
+    """The depth `best` stands for: evaluate's chosen ORT depth when there is one, the member its
+    log flags for a kind with a `best` flag (the length of `sr`'s best formula), else the fitted
     depth with the best validation R^2 in the learner's search log."""
     if kind == "ort" and data.chosen_depths.exists():
         chosen = data.chosen_depths.read()
@@ -315,5 +321,11 @@ def best_depth(data: DataDir, kind: str, action: str) -> int:
     if not log.exists():
         raise DockxaiError(f"no {kind.upper()} search log for {action} at {log.path}; run `{log.made_by}`")
     table = log.read()
+    flag = MODEL_KINDS[kind].best
+    if flag is not None:
+        flagged = table.loc[table[flag], MODEL_KINDS[kind].index]
+        if flagged.empty:
+            raise DockxaiError(f"{log.path} flags no {flag} member; rerun `{log.made_by}`")
+        return int(flagged.iloc[0])
     table = table[table["chosen"]]
     return int(table.sort_values(["validation_r2", "depth"], ascending=[False, True])["depth"].iloc[0])
