@@ -142,6 +142,14 @@ def test_all_sr_best_loads_the_best_member_of_each_action(fitted_all):
         assert isinstance(model.estimator, Expression)
 
 
+def test_best_never_stands_for_another_member(fitted_all, tmp_path):
+    data = DataDir(copy_of(fitted_all, tmp_path))
+    table = data.sr_front("f3").read()
+    data.model("sr", "f3", table.loc[table["best"], "length"].item()).unlink()
+    with pytest.raises(DockxaiError, match="is missing|no SR of length at most"):
+        parse_replacement("f3=sr:best", ModelLibrary(data), lambda kind, action: best_depth(data, kind, action))
+
+
 def test_evaluate_does_not_list_formulas_yet(fitted_all):
     data = DataDir(fitted_all)
     assert data.find_models() == [] and ModelLibrary(data).refs == []

@@ -117,11 +117,11 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
     The dataset is checked before the search and nothing is written until every action is fitted;
     problems raise DockxaiError.
     """
-    from joblib import Parallel, delayed
+    from joblib import Parallel, cpu_count, delayed
 
     episodes = data.episodes.read()
     splits = {name: ActionSplits.of(episodes, name) for name in config.actions}
-    jobs = len(splits) if config.jobs == -1 else min(config.jobs, len(splits))
+    jobs = min(cpu_count() if config.jobs == -1 else config.jobs, len(splits))
     fits: dict[str, tuple[Any, pd.DataFrame, float]] = {}
     with progress_bar(quiet=quiet) as progress:
         task = progress.add_task("fit-sr", total=len(splits), status=f"{', '.join(splits)}: {config.evaluations:,} "

@@ -306,6 +306,9 @@ def parse_replacement(text: str, library: ModelLibrary, best_depths: Callable[[s
                 else:
                     raise DockxaiError(f"--replace {part}: {index} must be a number or 'best'")
             models[action] = library.get(kind, action, depth)
+            if depth_text == "best" and models[action].ref.depth != depth:  # a kind that takes the longest <= N
+                raise DockxaiError(f"--replace {part}: the {kind} file of {index} {depth} that `best` names for {action} "
+                                   f"is missing; rerun `{library.data.model_made_by(kind, action)}`")
     return Configuration(text, models)
 
 
