@@ -18,7 +18,7 @@ from typer.exceptions import Abort, TyperException
 from dockxai import __version__
 from dockxai.errors import DockxaiError
 from dockxai.layout import DataDir
-from dockxai.stages import collect, evaluate, fit_lmt, fit_nnrt, fit_ort, report, simulate, train_agent
+from dockxai.stages import collect, dagger, evaluate, fit_lmt, fit_nnrt, fit_ort, report, simulate, train_agent
 from dockxai.stages._config import field_docs, number_list, parse_names, parse_numbers
 from dockxai.stages._output import Output
 
@@ -194,6 +194,33 @@ def fit_nnrt_command(
                              max_epochs=max_epochs, seed=options.seed,
                              lambdas=parse_numbers("lambdas", lambdas, number_list(fit_nnrt.Config.lambdas)))
     show(fit_nnrt.run(config, options.data, quiet=options.quiet).output())
+
+
+@app.command("dagger")
+def dagger_command(
+    context: typer.Context,
+    model: str = option(dagger.Config, "model"),
+    depth: int = option(dagger.Config, "depth"),
+    iterations: int = option(dagger.Config, "iterations"),
+    episodes: int = option(dagger.Config, "episodes"),
+    seconds: int = option(dagger.Config, "seconds"),
+    beta: float = option(dagger.Config, "beta"),
+    weighting: str = option(dagger.Config, "weighting"),
+    validation_episodes: int = option(dagger.Config, "validation_episodes"),
+    regression_lambda: float = option(dagger.Config, "regression_lambda"),
+    restarts: int = option(dagger.Config, "restarts"),
+    jobs: int = option(dagger.Config, "jobs"),
+    phase: str = option(dagger.Config, "phase"),
+    agent: Path = option(dagger.Config, "agent"),
+) -> None:
+    """Distil the agent into five trees of one depth by dataset aggregation (DAgger); writes
+    DATA_DIR/models/dagger-MODEL/ACTION/depth_D.json, metrics/dagger_MODEL_D.parquet and dagger/MODEL_D_episodes.parquet."""
+    options = settings(context)
+    config = dagger.Config(model=model.lower(), depth=depth, iterations=iterations, episodes=episodes, seconds=seconds,
+                           beta=beta, weighting=weighting.lower(), validation_episodes=validation_episodes,
+                           regression_lambda=regression_lambda, restarts=restarts, jobs=jobs, phase=phase.upper(),
+                           seed=options.seed, agent=agent)
+    show(dagger.run(config, options.data, quiet=options.quiet).output())
 
 
 @app.command("evaluate")

@@ -8,7 +8,9 @@ the specs below by `docs/generate_schemas.py`, is what the stages write.
 
 Model files are named by kind through a small registry (`MODEL_KINDS`, extended with
 `register_model_kind`): a kind has either one file for all actions (`models/<kind>.json`) or one
-file per action and depth (`models/<kind>/<action>/depth_<d>.json`).
+file per action and depth (`models/<kind>/<action>/depth_<d>.json`). dockxai's kinds: `lmt`,
+`ort`, `nnrt` (the fit commands), `ort-untildocked` (`fit-ort` on the until-docked episodes) and
+`dagger-ort`, `dagger-lmt` (`dagger`: five trees of one depth distilled by dataset aggregation).
 
 Importing this module is cheap (no pandas): the CLI imports it for every command.
 """
@@ -80,7 +82,7 @@ class ModelKind:
     name: str
     """Kind as written in model files and configuration names (`lmt`, `ort`, ...)."""
     made_by: str
-    """Command that fits it (`{action}` is filled in for per-action kinds)."""
+    """Command that fits it (`{action}` and `{depth}` are filled in for per-action kinds)."""
     per_action: bool
     """One file per action and depth (True) or one file for all five actions (False)."""
     log: str | None = None
@@ -103,6 +105,19 @@ def register_model_kind(kind: ModelKind) -> ModelKind:
 register_model_kind(ModelKind("lmt", "dockxai fit-lmt", per_action=False))
 register_model_kind(ModelKind("ort", "dockxai fit-ort --action {action}", per_action=True, log="ort_log"))
 register_model_kind(ModelKind("nnrt", "dockxai fit-nnrt --action {action}", per_action=True, log="nnrt_metrics"))
+register_model_kind(ModelKind("ort-untildocked", "dockxai fit-ort --episodes-table until-docked --action {action}",
+                              per_action=True, log="ort_untildocked_log"))
+register_model_kind(ModelKind("dagger-ort", "dockxai dagger --model ort --depth {depth}", per_action=True))
+register_model_kind(ModelKind("dagger-lmt", "dockxai dagger --model lmt --depth {depth}", per_action=True))
+
+DAGGER_KINDS = {"ort": "dagger-ort", "lmt": "dagger-lmt"}
+"""The model kind `dockxai dagger --model M` writes, by M."""
+
+EPISODES_TABLES = {"agent": "episodes", "until-docked": "episodes_until_docked"}
+"""Datasets of the agent's episodes (`fit-ort --episodes-table NAME`) -> their name in TABLES."""
+
+ORT_KINDS = {"agent": "ort", "until-docked": "ort-untildocked"}
+"""The ORT model kind fitted on each dataset of EPISODES_TABLES."""
 
 
 @dataclass(frozen=True)
@@ -140,17 +155,93 @@ def _scenario_columns() -> tuple[Columns, ...]:
     return tuple(groups)
 
 
+_EPISODE_COLUMNS = (
+    column("episode", "int", "episode number, 0..N-1"), column("t", "int", "second of the episode"),
+    column("split", "str", "train, validation or test (whole episodes)"), _POSE, _STATES,
+    Columns(ACTION_COLUMNS, "float", "the agent's deterministic action, normalized", "f1 ... a2"),
+    column("collided", "bool", "the episode ended in a collision"),
+    column("docked", "bool", "the episode ended docked (distance < 5 m, heading < 5 deg, speed < 0.1 m/s)"),
+)
+_ORT_LOG_COLUMNS = (
+    column("action", "str", "the action imitated"), column("depth", "int", "maximum depth"),
+    column("regression_lambda", "float", "lasso weight of the leaves"),
+    column("cp", "float", "complexity parameter tuned on the validation split"),
+    column("restarts", "int", "local-search restarts"), column("n_leaves", "int", "leaves of the tree"),
+    column("training_objective", "float", "objective on the training split"), *_SCORES,
+    column("fit_seconds", "float", "time of the fit (s)"),
+    column("chosen", "bool", "best validation R^2 of its depth"),
+)
+
+
+def _dagger_columns() -> tuple[Columns, ...]:
+    per_action = tuple(
+        Columns(tuple(f"test_{score}_{action}" for action in ACTION_COLUMNS), "float",
+                f"{label} of each action's tree on the test split of `collect` (the same rows in every iteration)",
+                f"test_{score}_f1 ... test_{score}_a2")
+        for score, label in (("mae", "MAE"), ("mse", "MSE"), ("r2", "R^2")))
+    return (
+        column("iteration", "int", "0: plain imitation of the collected episodes; i >= 1: after i aggregations"),
+        column("expert_probability", "float", "probability that the agent acted at a vessel-step of the iteration's "
+                                              "new episodes (beta^i; 0 at iteration 0, which adds none)"),
+        Columns(("rows", "train_rows", "validation_rows"), "int", "rows of the aggregate in all and in the train and "
+                "validation splits the trees were fitted and tuned on", "rows, train_rows, validation_rows"),
+        column("episodes_in_aggregate", "int", "episodes in the aggregate"),
+        Columns(("new_episodes", "new_rows"), "int", "episodes and rows the iteration added (0 at iteration 0)"),
+        column("expert_share", "float", "share of the new rows in which the agent acted (NaN at iteration 0)"),
+        Columns(("mixture_collisions", "mixture_docked"), "int",
+                "new episodes of the mixture policy that collided, that ended docked"),
+        *per_action,
+        Columns(tuple(f"n_leaves_{action}" for action in ACTION_COLUMNS), "int", "leaves of each action's tree",
+                "n_leaves_f1 ... n_leaves_a2"),
+        column("episodes", "int", "closed-loop validation starts sailed by the five trees (the same every iteration)"),
+        column("collisions", "int", "of them, episodes that hit land"),
+        Columns(("collision_rate", "collision_low", "collision_high"), "float", "collision rate and its 95 % Wilson interval"),
+        column("docked", "int", "episodes that ended docked"),
+        Columns(("docked_rate", "docked_low", "docked_high"), "float", "docked rate and its 95 % Wilson interval"),
+        column("mean_time_to_dock", "float", "mean time to dock over the docked validation episodes (s; NaN if none)"),
+        Columns(("rollout_seconds", "label_seconds", "weight_seconds", "fit_seconds", "validation_seconds"), "float",
+                "wall time of the mixture rollout, the agent's labels, the state weights, the five fits and the "
+                "closed-loop validation (s; NaN where the iteration had no such step)",
+                "rollout_seconds ... validation_seconds"),
+        column("kept", "bool", "the iteration whose trees were saved: fewest collisions, then most docked, then "
+                               "shortest mean time to dock, then the earliest"),
+    )
+
+
 TABLES: dict[str, TableSpec] = {
     "episodes": TableSpec(
         "episodes.parquet", "dockxai collect",
         "One row per second in which the agent acted (the state of a collision has no action and no row). "
         "Provenance also records `samples_per_split` and the agent file's SHA-256 (`parameters.agent_sha256`). "
         "The start pose of an episode is its row `t == 0`.",
-        (column("episode", "int", "episode number, 0..N-1"), column("t", "int", "second of the episode"),
-         column("split", "str", "train, validation or test (whole episodes)"), _POSE, _STATES,
-         Columns(ACTION_COLUMNS, "float", "the agent's deterministic action, normalized", "f1 ... a2"),
-         column("collided", "bool", "the episode ended in a collision"),
-         column("docked", "bool", "the episode ended docked (distance < 5 m, heading < 5 deg, speed < 0.1 m/s)")),
+        _EPISODE_COLUMNS,
+    ),
+    "episodes_until_docked": TableSpec(
+        "episodes_until_docked.parquet", "dockxai collect --until-docked",
+        "The same episodes as `episodes.parquet` would hold for the same options, each cut where the docking "
+        "criterion first holds (the thesis' heuristic of section 5.1): an episode that docks at second T has rows "
+        "t = 0..T-1, the docked state at T has none; `docked` is True for it. Episodes that never dock run the "
+        "full `--seconds`. Fit plain imitation on it with `dockxai fit-ort --episodes-table until-docked`.",
+        _EPISODE_COLUMNS,
+    ),
+    "dagger_episodes": TableSpec(
+        "dagger/{model}_{depth}_episodes.parquet", "dockxai dagger --model {model} --depth {depth}",
+        "The DAgger aggregate: the collected episodes (source `agent`) and the episodes every iteration added "
+        "(source `iteration i`), each of its states labelled with the agent's deterministic action. New episodes go "
+        "to train or validation whole; the test split stays the collected one. Provenance also records the agent's "
+        "closed-loop rates on the validation starts (`agent_validation`).",
+        (*_EPISODE_COLUMNS[:-2],
+         column("collided", "bool", "the episode ended in a collision (for new episodes: under the mixture policy)"),
+         column("docked", "bool", "the episode ended docked (for new episodes: under the mixture policy)"),
+         column("source", "str", "`agent` (the collected episodes) or `iteration i`"),
+         column("expert_acted", "bool", "the agent drove this second (always True for source `agent`)"),
+         column("raw_weight", "float", "the state's raw importance under `--weighting` (criticality or proximity); "
+                                       "NaN with `--weighting none`")),
+    ),
+    "dagger_metrics": TableSpec(
+        "metrics/dagger_{model}_{depth}.parquet", "dockxai dagger --model {model} --depth {depth}",
+        "One row per DAgger iteration; the kept iteration's trees are `models/dagger-<model>/<action>/depth_<d>.json`.",
+        _dagger_columns(),
     ),
     "simulate_trace": TableSpec(
         "simulate/trace.parquet", "dockxai simulate",
@@ -206,13 +297,13 @@ TABLES: dict[str, TableSpec] = {
         "metrics/ort_{action}.parquet", "dockxai fit-ort --action {action}",
         "The ORT search log of one action: one row per (depth, lambda) fit; the chosen fit of each depth "
         "is saved as `models/ort/<action>/depth_<d>.json`.",
-        (column("action", "str", "the action imitated"), column("depth", "int", "maximum depth"),
-         column("regression_lambda", "float", "lasso weight of the leaves"),
-         column("cp", "float", "complexity parameter tuned on the validation split"),
-         column("restarts", "int", "local-search restarts"), column("n_leaves", "int", "leaves of the tree"),
-         column("training_objective", "float", "objective on the training split"), *_SCORES,
-         column("fit_seconds", "float", "time of the fit (s)"),
-         column("chosen", "bool", "best validation R^2 of its depth")),
+        _ORT_LOG_COLUMNS,
+    ),
+    "ort_untildocked_log": TableSpec(
+        "metrics/ort-untildocked_{action}.parquet", "dockxai fit-ort --episodes-table until-docked --action {action}",
+        "The same search log for the ORTs fitted on `episodes_until_docked.parquet`; the chosen fit of each depth "
+        "is saved as `models/ort-untildocked/<action>/depth_<d>.json`.",
+        _ORT_LOG_COLUMNS,
     ),
     "nnrt_metrics": TableSpec(
         "metrics/nnrt_{action}.parquet", "dockxai fit-nnrt --action {action}",
@@ -269,8 +360,12 @@ TABLES: dict[str, TableSpec] = {
 
 OTHER_FILES: tuple[tuple[str, str, str], ...] = (
     ("models/lmt.json", "dockxai fit-lmt", "the LMT (one tree for all five actions); see models.md"),
-    ("models/<kind>/<action>/depth_<d>.json", "dockxai fit-ort / fit-nnrt",
-     "the chosen tree of each depth for one action; see models.md"),
+    ("models/<kind>/<action>/depth_<d>.json", "dockxai fit-ort / fit-nnrt / dagger",
+     "the chosen tree of each depth for one action (kinds `ort`, `ort-untildocked`, `nnrt`, `dagger-ort`, "
+     "`dagger-lmt`); see models.md"),
+    ("dagger/<model>_<d>_checkpoint/", "dockxai dagger",
+     "the finished iterations of a running `dagger` (rows, table row and trees of each; removed when it ends): "
+     "a rerun with the same options and inputs resumes after the last finished iteration"),
     ("simulate/trajectory.png, actions.png, states.png", "dockxai simulate", "plots of the one-pose episode"),
     ("agent/agent.pt, checkpoint files", "dockxai train-agent", "the trained agent (weights only; see models.md)"),
     ("report/index.html, report/report.md, report/*.png", "dockxai report", "the report and its figures"),
@@ -346,10 +441,11 @@ class DataDir:
                 raise DockxaiError(f"cannot create the folder {folder} ({error.strerror or error}); "
                                    "pass --data-dir a folder you can write to") from None
 
-    def table(self, name: str, *, action: str | None = None) -> TableFile:
-        """The table `name` of TABLES; `action` fills the per-action tables' `{action}`."""
+    def table(self, name: str, *, action: str | None = None, **fields: Any) -> TableFile:
+        """The table `name` of TABLES; `action` fills the per-action tables' `{action}`, `fields`
+        any other placeholder (`model`, `depth` of the DAgger tables)."""
         spec = TABLES[name]
-        fields = {"action": action}
+        fields = {"action": action, **fields}
         return TableFile(self, spec, self.root / spec.pattern.format(**fields), spec.made_by.format(**fields))
 
     @property
@@ -362,6 +458,26 @@ class DataDir:
 
     def ort_log(self, action: str) -> TableFile:
         return self.table("ort_log", action=action)
+
+    def episodes_table(self, dataset: str) -> TableFile:
+        """The episodes of a dataset of EPISODES_TABLES (`agent` is `episodes`)."""
+        return self.table(EPISODES_TABLES[dataset])
+
+    @property
+    def episodes_until_docked(self) -> TableFile:
+        return self.table("episodes_until_docked")
+
+    def dagger_metrics(self, model: str, depth: int) -> TableFile:
+        """The per-iteration table of `dagger --model MODEL --depth DEPTH`."""
+        return self.table("dagger_metrics", model=model, depth=depth)
+
+    def dagger_episodes(self, model: str, depth: int) -> TableFile:
+        """The DAgger aggregate of `dagger --model MODEL --depth DEPTH`."""
+        return self.table("dagger_episodes", model=model, depth=depth)
+
+    def dagger_checkpoint(self, model: str, depth: int) -> Path:
+        """The folder where a running `dagger` keeps its finished iterations."""
+        return self.root / "dagger" / f"{model}_{depth}_checkpoint"
 
     def nnrt_metrics(self, action: str) -> TableFile:
         return self.table("nnrt_metrics", action=action)
@@ -444,9 +560,9 @@ class DataDir:
             return self.models_dir / f"{kind}.json"
         return self.models_dir / kind / str(action) / f"depth_{depth}.json"
 
-    def model_made_by(self, kind: str, action: str | None = None) -> str:
-        """The command that fits a model of `kind` for `action`."""
-        return MODEL_KINDS[kind].made_by.format(action=action)
+    def model_made_by(self, kind: str, action: str | None = None, depth: int | None = None) -> str:
+        """The command that fits a model of `kind` for `action` (and `depth`, where the command takes one)."""
+        return MODEL_KINDS[kind].made_by.format(action=action, depth="D" if depth is None else depth)
 
     def find_models(self) -> list[ModelRef]:
         """Every fitted model file, by kind in registry order, then action and depth."""

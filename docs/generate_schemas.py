@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import sys
 from pathlib import Path
 
@@ -30,7 +31,8 @@ normalized to [-1, 1] (physical: f1, f2 = 85 o + 15 kN, f3 = 50 o kN, a1, a2 = p
 
 
 def _placeholders(text: str) -> str:
-    return text.replace("{action}", "<action>")
+    """`{action}` -> `<action>`, and so for every placeholder of a file name or command."""
+    return re.sub(r"\{(\w+)\}", r"<\1>", text)
 
 
 def reference() -> str:

@@ -9,6 +9,7 @@ from dockxai.distillation.dagger import (
     DaggerConfig,
     DaggerProgress,
     DaggerResult,
+    DaggerState,
     Learner,
     MixturePolicy,
     ModelController,
@@ -19,7 +20,7 @@ from dockxai.distillation.dagger import (
 from dockxai.distillation.docking import DockingEnvironment
 
 __all__ = [
-    "CriticalityConfig", "DaggerConfig", "DaggerProgress", "DaggerResult", "DockingEnvironment", "Learner",
+    "CriticalityConfig", "DaggerConfig", "DaggerProgress", "DaggerResult", "DaggerState", "DockingEnvironment", "Learner",
     "MixturePolicy", "ModelController", "action_spread", "dagger", "normalise_weights", "proximity",
     "select_iteration", "sklearn_learner",
 ]

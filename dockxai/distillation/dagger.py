@@ -26,7 +26,10 @@ replacement, seeded; as many draws as rows).
 The loop is generic over its parts: an expert (states -> actions, deterministic), a `Learner`
 (one model per action, or one for all), and an `Environment` that draws starts and rolls out N
 vessels from them (`DockingEnvironment` in `dockxai.distillation.docking`; a toy in the tests).
-Every random choice comes from `numpy.random.SeedSequence([seed, stream, iteration])`.
+Every random choice comes from `numpy.random.SeedSequence([seed, stream, iteration])`, so a run
+can stop after any iteration and continue from its `DaggerState` (aggregate, table rows and
+models so far) with the same result: `dagger(..., on_iteration=save)` hands the state out after
+every iteration, `dagger(..., resume=state)` continues from it.
 """
 
 from __future__ import annotations
@@ -149,7 +152,7 @@ ProgressCallback = Callable[[DaggerProgress], None]
 class ModelController:
     """The fitted models as one policy: states (N, n_states) -> actions (N, n_actions) in [-1, 1].
 
-    A dockxai tree is evaluated through its raw-unit node arrays (`raw_tree_()`), any other
+    A dockxai tree is evaluated through its raw-unit node arrays (`raw_tree()`), any other
     estimator through `predict`, fed a named frame if it was fitted on one: the controller runs
     once per simulated second, where the input checks of `predict` would dominate.
     """
@@ -172,10 +175,11 @@ class ModelController:
 
 
 def _predictor(model: Any) -> Callable[[np.ndarray], np.ndarray]:
-    raw_tree = getattr(model, "raw_tree_", None)
-    if callable(raw_tree):
-        tree = raw_tree()
-        return lambda X: np.asarray(tree.predict(X), dtype=float)
+    for name in ("raw_tree", "raw_tree_"):  # `raw_tree_` is the name of earlier releases
+        raw_tree = getattr(model, name, None)
+        if callable(raw_tree):
+            tree = raw_tree()
+            return lambda X: np.asarray(tree.predict(X), dtype=float)
     names = getattr(model, "feature_names_in_", None)
     if names is not None:
         columns = list(names)
@@ -326,6 +330,22 @@ class DaggerResult:
     """The expert's closed-loop summary on the same validation starts, when evaluated."""
 
 
+@dataclass
+class DaggerState:
+    """Where a run stands after its iteration `iteration`: enough to continue it."""
+
+    iteration: int
+    """The last finished iteration."""
+    aggregate: pd.DataFrame
+    """The aggregate after it (as `DaggerResult.aggregate`)."""
+    records: list[dict[str, Any]]
+    """The table rows of iterations 0..iteration."""
+    models: list[dict[str, Any]]
+    """The fitted models of iterations 0..iteration."""
+    expert: dict[str, float] | None
+    """The expert's closed-loop summary on the validation starts, when evaluated."""
+
+
 def dagger(
     initial: pd.DataFrame,
     expert: Policy,
@@ -334,25 +354,41 @@ def dagger(
     config: DaggerConfig = DaggerConfig(),
     *,
     progress: ProgressCallback | None = None,
+    resume: DaggerState | None = None,
+    on_iteration: Callable[[DaggerState], None] | None = None,
 ) -> DaggerResult:
     """Run DAgger from the `initial` episodes table (columns episode, t, split, the
-    environment's states and actions); see the module docstring for the algorithm."""
+    environment's states and actions); see the module docstring for the algorithm.
+
+    `on_iteration` receives the state after every iteration; `resume` (such a state of a run with
+    the same inputs and config, `iterations` aside) continues after its last iteration.
+    """
     states, actions = list(environment.state_columns), list(environment.action_columns)
-    aggregate = _initial_aggregate(initial, states, actions)
     report = progress or (lambda event: None)
+    validation_starts = environment.sample_starts(_rng(config.seed, _VALIDATION, 0), config.validation_episodes)
+    if resume is None:
+        aggregate = _initial_aggregate(initial, states, actions)
+        expert_summary = None
+        if config.evaluate_expert:
+            expert_summary = closed_loop(environment, expert, validation_starts, config.seconds,
+                                         _stepper(report, 0, "expert", config.seconds))
+        if config.weighting != "none":
+            aggregate["criticality"] = _weigh(environment, config, aggregate, expert, 0, report)
+        rows: list[dict[str, Any]] = []
+        iteration_models: list[dict[str, Any]] = []
+        models: dict[str, Any] | None = None
+    else:
+        if resume.iteration > config.iterations or len(resume.records) != resume.iteration + 1 \
+                or len(resume.models) != resume.iteration + 1:
+            raise ValueError(f"cannot resume from iteration {resume.iteration} with {len(resume.records)} table rows "
+                             f"and {len(resume.models)} model sets in a run of {config.iterations} iterations")
+        aggregate, expert_summary = resume.aggregate, resume.expert
+        rows, iteration_models = list(resume.records), list(resume.models)
+        models = iteration_models[-1]
     test = aggregate[aggregate["split"] == "test"]
 
-    validation_starts = environment.sample_starts(_rng(config.seed, _VALIDATION, 0), config.validation_episodes)
-    expert_summary = None
-    if config.evaluate_expert:
-        expert_summary = closed_loop(environment, expert, validation_starts, config.seconds,
-                                     _stepper(report, 0, "expert", config.seconds))
-    if config.weighting != "none":
-        aggregate["criticality"] = _weigh(environment, config, aggregate, expert, 0, report)
-
-    rows, iteration_models = [], []
-    models: dict[str, Any] | None = None
-    for iteration in range(config.iterations + 1):
+    first = 0 if resume is None else resume.iteration + 1
+    for iteration in range(first, config.iterations + 1):
         record: dict[str, Any] = {"iteration": iteration, "expert_probability": 0.0 if iteration == 0 else
                                   config.expert_probability(iteration)}
         if iteration >= 1:
@@ -385,6 +421,8 @@ def dagger(
         record["validation_seconds"] = time.perf_counter() - started
         rows.append(record)
         iteration_models.append(models)
+        if on_iteration is not None:
+            on_iteration(DaggerState(iteration, aggregate, rows, iteration_models, expert_summary))
 
     table = pd.DataFrame(rows)
     kept = select_iteration(table)

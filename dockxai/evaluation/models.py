@@ -89,7 +89,7 @@ class ModelLibrary:
             if depth not in depths:
                 have = ", ".join(map(str, depths)) if depths else "none"
                 raise DockxaiError(f"no {kind.upper()} of depth {depth} for {action} (fitted depths: {have}); "
-                                   f"run `{self.data.model_made_by(kind, action)}`")
+                                   f"run `{self.data.model_made_by(kind, action, depth)}`")
             ref = next(r for r in self.refs if r.kind == kind and r.action == action and r.depth == depth)
         if (ref.path, action) not in self._models:
             estimator = self._load(ref)
@@ -108,7 +108,7 @@ class ModelLibrary:
             try:
                 estimator = load_model(ref.path)
             except ValueError as error:
-                raise DockxaiError(f"{error}; refit it with `{self.data.model_made_by(ref.kind, ref.action)}`") from None
+                raise DockxaiError(f"{error}; refit it with `{self.data.model_made_by(ref.kind, ref.action, ref.depth)}`") from None
             names = getattr(estimator, "feature_names_in_", None)
             if names is not None and tuple(names) != STATE_COLUMNS:
                 raise DockxaiError(f"{ref.path} was trained on columns {', '.join(map(str, names))}, but the simulator "

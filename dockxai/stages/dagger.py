@@ -1,0 +1,409 @@
+"""`dockxai dagger`: five trees of one depth that learn on the states they visit themselves (DAgger).
+
+Iteration 0 fits the five trees on the episodes of `collect` (plain imitation). Each further
+iteration rolls out a mixture of the agent (probability beta**i at each vessel-step) and the
+current trees from new starts of the phase's region, labels every visited state with the agent's
+deterministic action, appends those episodes to the aggregate (train or validation by episode;
+the test split stays `collect`'s), refits the five trees on all of it and sails them in closed
+loop from fixed validation starts (drawn from their own seed stream, not the evaluation starts).
+The algorithm is `dockxai.distillation.dagger`; this stage supplies the trees and the files.
+
+The kept iteration (fewest validation collisions, then most docked, then shortest mean time to
+dock) is written as `models/dagger-<model>/<action>/depth_<d>.json`; every iteration as a row of
+`metrics/dagger_<model>_<d>.parquet`, and the aggregate as `dagger/<model>_<d>_episodes.parquet`.
+
+The trees are fitted with the settings of the fit commands, read from their Configs:
+`--model ort` as `fit-ort` (min_samples_leaf, max_bins, cp tuned on the validation split), with
+one lasso weight instead of fit-ort's grid and `--restarts` local-search restarts; `--model lmt`
+as `fit-lmt` (min_samples_leaf, n_thresholds, max_bins, ridge), one LMT per action whose
+maximum depth is `--depth` (so at most 2**depth leaves), so that a dagger-lmt and a dagger-ort
+of one depth compare tree for tree. Neither estimator starts from a previous tree: every
+iteration refits from scratch on the aggregate.
+
+While it runs, every finished iteration is kept under `dagger/<model>_<d>_checkpoint/`; a rerun
+with the same options and inputs (a larger `--iterations` included) resumes after the last one
+and gives the same files as an uninterrupted run. The folder is removed when the stage ends.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pandas as pd
+
+from dockxai import ACTION_COLUMNS
+from dockxai.errors import DockxaiError
+from dockxai.layout import DAGGER_KINDS, DataDir
+from dockxai.progress import progress_bar
+from dockxai.stages import fit_lmt, fit_ort
+from dockxai.stages._config import at_least, between, check_agent, check_penalties, check_phase, one_of
+from dockxai.stages._output import Output, ResultTable, rate, seconds
+from dockxai.storage import atomic_path, file_hash, provenance
+
+if TYPE_CHECKING:
+    from dockxai.distillation import DaggerConfig, DaggerProgress, DaggerState, Learner
+
+MODELS = tuple(DAGGER_KINDS)
+"""Tree families `--model` accepts."""
+WEIGHTINGS = ("none", "criticality", "proximity")
+"""`--weighting` values (those of `dockxai.distillation.dagger.WEIGHTINGS`)."""
+DEPTH_LIMIT = fit_ort.DEPTH_LIMIT
+"""Deepest tree `dagger` accepts."""
+PHASES = {"expert": "agent on the validation starts", "rollout": "mixture rollout", "label": "agent labels",
+          "weights": "state weights", "fit": "fitting the trees", "validate": "closed-loop validation"}
+"""What each phase of `DaggerProgress` is called on the progress bar."""
+
+
+@dataclass(frozen=True)
+class Config:
+    """A DAgger run for one tree family and depth; every field but `agent` and `jobs` is recorded."""
+
+    model: str = "ort"
+    """Tree family: ort (optimal regression trees, fitted as fit-ort does) or lmt (linear model trees, as fit-lmt)."""
+    depth: int = 3
+    """Depth of every tree: the ORT's maximum depth, or for lmt the maximum depth of each action's LMT (at most 2^depth leaves)."""
+    iterations: int = 10
+    """DAgger iterations after iteration 0 (plain imitation of the collected episodes)."""
+    episodes: int = 100
+    """New episodes rolled out per iteration."""
+    seconds: int = 1000
+    """Length of every new and every validation episode (s)."""
+    beta: float = 0.5
+    """The agent acts with probability beta^i at each vessel-step of iteration i, the trees otherwise (0: trees only)."""
+    weighting: str = "none"
+    """State weights from iteration 1: none, criticality (rollout estimate of what a wrong action costs) or proximity (to the shore)."""
+    validation_episodes: int = 300
+    """Fixed closed-loop validation starts on which the iterations are compared (not the evaluation starts)."""
+    regression_lambda: float = fit_ort.Config.lambdas[0]
+    """ORT only: lasso weight of the leaves (one value of fit-ort's grid: the grid would take four times as long)."""
+    restarts: int = 1
+    """ORT only: local-search restarts per fit (fit-ort's 4 would take the run past its 15-minute budget)."""
+    jobs: int = -1
+    """The five trees of an iteration fit in parallel over this many processes; -1: all cores. The files do not depend on it."""
+    phase: str = "LP4"
+    """Learning phase whose start region gives the new and the validation starts."""
+    seed: int = 0
+    """Seed of the starts, mixture choices, splits, weights and tree searches."""
+    agent: Path | None = field(default=None, compare=False)
+    """Agent file (default: the shipped agent); it must be the agent that collected the episodes."""
+
+    def __post_init__(self) -> None:
+        check_agent(self.agent)
+        one_of("model", self.model, MODELS)
+        between("depth", self.depth, 1, DEPTH_LIMIT)
+        at_least("iterations", self.iterations, 0)
+        at_least("episodes", self.episodes, 1)
+        at_least("seconds", self.seconds, 1)
+        if not (isinstance(self.beta, (int, float)) and 0.0 <= self.beta <= 1.0):
+            raise DockxaiError(f"--beta must be between 0 and 1 (the agent's share at iteration 1), got {self.beta}")
+        one_of("weighting", self.weighting, WEIGHTINGS)
+        at_least("validation_episodes", self.validation_episodes, 1)
+        check_penalties("regression_lambda", (self.regression_lambda,))
+        at_least("restarts", self.restarts, 1)
+        if self.jobs != -1 and self.jobs < 1:
+            raise DockxaiError(f"--jobs must be -1 (all cores) or at least 1, got {self.jobs}")
+        check_phase(self.phase)
+        if self.seed < 0:
+            raise DockxaiError(f"--seed must be at least 0, got {self.seed}")
+
+    @property
+    def kind(self) -> str:
+        """The model kind of the written trees: `dagger-ort` or `dagger-lmt`."""
+        return DAGGER_KINDS[self.model]
+
+    def fit_settings(self) -> dict[str, Any]:
+        """The estimator's settings: those of the fit command's Config, with this run's depth."""
+        if self.model == "ort":
+            ort = fit_ort.Config()
+            return {"max_depth": self.depth, "min_samples_leaf": ort.min_samples_leaf, "cp": "auto",
+                    "regression_lambda": self.regression_lambda, "n_restarts": self.restarts,
+                    "max_bins": ort.max_bins}
+        lmt = fit_lmt.Config()
+        return {**lmt.estimator_params(), "max_depth": self.depth, "max_leaves": min(lmt.max_leaves, 2**self.depth)}
+
+    def settings(self) -> dict[str, Any]:
+        """What the provenance of every file records."""
+        return {"model": self.model, "depth": self.depth, "iterations": self.iterations, "episodes": self.episodes,
+                "seconds": self.seconds, "beta": self.beta, "weighting": self.weighting,
+                "validation_episodes": self.validation_episodes, "phase": self.phase, "fit": self.fit_settings()}
+
+    def dagger_config(self) -> DaggerConfig:
+        from dockxai.distillation import DaggerConfig
+
+        return DaggerConfig(iterations=self.iterations, episodes=self.episodes, seconds=self.seconds,
+                            beta=float(self.beta), validation_episodes=self.validation_episodes,
+                            weighting=self.weighting, seed=self.seed)
+
+
+@dataclass(frozen=True)
+class Summary:
+    """The per-iteration table (`TABLES["dagger_metrics"]`) and what was written."""
+
+    config: Config
+    table: pd.DataFrame
+    agent: dict[str, float] | None
+    """The agent's closed-loop summary on the same validation starts."""
+    kept: int
+    model_paths: list[Path]
+    metrics_path: Path
+    episodes_path: Path
+    resumed_after: int | None
+    """The last finished iteration a checkpoint held, when the run resumed."""
+    wall_seconds: float
+
+    def output(self) -> Output:
+        c = self.config
+        rows = []
+        for row in self.table.itertuples(index=False):
+            steps = [row.rollout_seconds, row.label_seconds, row.weight_seconds, row.fit_seconds, row.validation_seconds]
+            rows.append((str(row.iteration), f"{row.expert_probability:.3g}", str(row.rows),
+                         *(f"{getattr(row, f'test_r2_{a}'):.3f}" for a in ACTION_COLUMNS),
+                         rate(row.collision_rate, row.collision_low, row.collision_high),
+                         rate(row.docked_rate, row.docked_low, row.docked_high), seconds(row.mean_time_to_dock),
+                         f"{row.fit_seconds:.0f}", f"{np.nansum(steps):.0f}", "kept" if row.kept else ""))
+        title = (f"DAgger, five {c.kind} trees of depth {c.depth}: {c.validation_episodes} validation starts of {c.seconds} s "
+                 f"({c.phase}), {c.episodes} new episodes per iteration, beta {c.beta:g}, weighting {c.weighting}")
+        columns = ("iteration", "p agent", "rows", *(f"test R^2 {a}" for a in ACTION_COLUMNS), "collided [95 %]",
+                   "docked [95 %]", "dock (s)", "fit s", "iteration s", "")
+        lines: Output = [ResultTable(title, columns, tuple(rows), labels=0)]
+        if self.agent is not None:
+            a = self.agent
+            lines.append(f"agent on the same starts: collided {rate(a['collision_rate'], a['collision_low'], a['collision_high'])}, "
+                         f"docked {rate(a['docked_rate'], a['docked_low'], a['docked_high'])}, "
+                         f"mean time to dock {seconds(a['mean_time_to_dock'])} s")
+        if self.resumed_after is not None:
+            lines.append(f"resumed after iteration {self.resumed_after} from the checkpoint")
+        folder = self.model_paths[0].parent.parent if self.model_paths else Path()
+        lines.append(f"kept iteration {self.kept}: {folder}/<action>/depth_{c.depth}.json "
+                     f"(use it as --replace all={c.kind}:{c.depth})")
+        lines.append(f"written: {self.metrics_path}, {self.episodes_path}; wall time {self.wall_seconds:.0f} s")
+        return lines
+
+
+def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
+    """Run DAgger from the collected episodes and write the kept trees, the per-iteration table
+    and the aggregate; resume from a checkpoint of the same run when there is one."""
+    from dockxai.agent.policy import load_policy, use_one_thread
+    from dockxai.distillation import DockingEnvironment, dagger
+    from dockxai.simulation.phases import start_region
+
+    started = time.perf_counter()
+    episodes_file = data.episodes
+    initial = episodes_file.read()
+    agent = load_policy(config.agent)
+    collected_by = episodes_file.provenance().get("parameters", {}).get("agent_sha256")
+    if collected_by is not None and collected_by != agent.sha256:
+        raise DockxaiError(f"{episodes_file.path} was collected by another agent than {agent.path}; pass that agent "
+                           "with --agent or rerun `dockxai collect --force` with this one")
+    use_one_thread()
+    inputs = [episodes_file.path, agent.path]
+    checkpoint = _Checkpoint(data, config, {
+        "settings": {k: v for k, v in config.settings().items() if k != "iterations"}, "seed": config.seed,
+        "inputs": {"episodes": file_hash(episodes_file.path), "agent": agent.sha256}})
+    resume = checkpoint.load()
+    environment = DockingEnvironment(region=start_region(config.phase))
+    dagger_config = config.dagger_config()
+    with progress_bar(quiet=quiet) as bar:
+        view = _ProgressView(bar, config, 0 if resume is None else resume.iteration + 1)
+
+        def finished(state: DaggerState) -> None:
+            checkpoint.save(state)
+            view.finished(state)
+
+        try:
+            result = dagger(initial, agent.policy.act, _learner(config), environment, dagger_config, progress=view,
+                            resume=resume, on_iteration=finished)
+        except ValueError as error:  # the library's check of the initial dataset
+            raise DockxaiError(f"dagger: {error}; rerun `dockxai collect --force`") from None
+
+    table = _iteration_table(result.table, result.iteration_models, config)
+    aggregate = _aggregate_table(result.aggregate, data.dagger_episodes(config.model, config.depth).spec.schema)
+    record = provenance("dagger", parameters={**config.settings(), "kept_iteration": result.kept_iteration},
+                        seed=config.seed, inputs=inputs)
+    episodes_out = data.dagger_episodes(config.model, config.depth)
+    episodes_out.write(aggregate, {**record, "agent_validation": result.expert})
+    model_paths = _save_models(data, config, result.models, record)
+    metrics = data.dagger_metrics(config.model, config.depth)
+    metrics.write(table, {**record, "agent_validation": result.expert})
+    checkpoint.remove()
+    return Summary(config, table, result.expert, result.kept_iteration, model_paths, metrics.path, episodes_out.path,
+                   None if resume is None else resume.iteration, time.perf_counter() - started)
+
+
+def _learner(config: Config) -> Learner:
+    """One estimator per action, with the fit command's settings."""
+    from dockxai.distillation import Learner
+
+    settings = config.fit_settings()
+    if config.model == "ort":
+        from dockxai.trees.ort import OptimalTreeRegressor
+
+        def make(target: str) -> Any:
+            return OptimalTreeRegressor(**settings, random_state=config.seed)
+    else:
+        from dockxai.trees.lmt import LinearModelTreeRegressor
+
+        def make(target: str) -> Any:
+            return LinearModelTreeRegressor(**settings, standardize=True, random_state=config.seed)
+    return Learner(make, n_jobs=config.jobs)
+
+
+def _save_models(data: DataDir, config: Config, models: dict[str, Any], record: dict[str, Any]) -> list[Path]:
+    from dockxai.trees.export import save_model
+
+    paths = []
+    for action in ACTION_COLUMNS:
+        path = data.model(config.kind, action, config.depth)
+        data.create(path.parent)
+        paths.append(save_model(models[action], path, provenance={**record, "parameters": {
+            **record["parameters"], "action": action}}))
+    return paths
+
+
+# ---------------------------------------------------------------------------------------------
+# The tables
+
+
+_ZERO_AT_START = ("new_episodes", "new_rows", "mixture_collisions", "mixture_docked")
+"""Counts that iteration 0 (which rolls nothing out) has as 0."""
+
+
+def _iteration_table(library_table: pd.DataFrame, models: list[dict[str, Any]], config: Config) -> pd.DataFrame:
+    """The library's per-iteration table in the schema of `TABLES["dagger_metrics"]`."""
+    from dockxai.layout import TABLES
+
+    table = library_table.copy()
+    table["new_episodes"] = np.where(table["iteration"] > 0, config.episodes, 0)
+    for action in ACTION_COLUMNS:
+        table[f"n_leaves_{action}"] = [int(m[action].tree_.n_leaves) for m in models]
+    schema = TABLES["dagger_metrics"].schema
+    for name, kind in schema.items():
+        if name not in table.columns:
+            table[name] = 0 if name in _ZERO_AT_START else math.nan
+        elif name in _ZERO_AT_START:
+            table[name] = table[name].fillna(0)
+    return table[list(schema)].astype({name: {"int": "int64", "float": "float64", "bool": "bool"}.get(kind, "object")
+                                       for name, kind in schema.items()})
+
+
+def _aggregate_table(aggregate: pd.DataFrame, schema: dict[str, str]) -> pd.DataFrame:
+    """The library's aggregate in the schema of `TABLES["dagger_episodes"]` (its `criticality`
+    column, the raw weight whatever the weighting, as `raw_weight`)."""
+    frame = aggregate.rename(columns={"criticality": "raw_weight"})
+    if "raw_weight" not in frame.columns:
+        frame["raw_weight"] = math.nan
+    frame["expert_acted"] = frame["expert_acted"].astype(bool)
+    return frame[list(schema)].reset_index(drop=True)
+
+
+# ---------------------------------------------------------------------------------------------
+# Progress
+
+
+class _ProgressView:
+    """Two bars on stderr: iterations done, and the current phase of the current iteration."""
+
+    def __init__(self, bar: Any, config: Config, first: int) -> None:
+        self.bar = bar
+        self.overall = bar.add_task(f"dagger {config.kind}:{config.depth}", total=config.iterations + 1,
+                                    completed=first, status="resumed" if first else "")
+        self.phase = bar.add_task("starting", total=1, status="")
+
+    def __call__(self, event: DaggerProgress) -> None:
+        unit = "s" if event.phase in ("expert", "rollout", "validate") else ""
+        self.bar.update(self.phase, description=f"iteration {event.iteration}: {PHASES.get(event.phase, event.phase)}",
+                        completed=event.completed, total=max(event.total, 1),
+                        status=f"{event.completed}/{event.total} {unit}".strip() if unit else "")
+
+    def finished(self, state: DaggerState) -> None:
+        last = state.records[-1]
+        self.bar.update(self.overall, completed=state.iteration + 1,
+                        status=f"iteration {state.iteration}: collided {last['collision_rate']:.1%}, "
+                               f"docked {last['docked_rate']:.1%}")
+
+
+# ---------------------------------------------------------------------------------------------
+# Checkpoints
+
+
+class _Checkpoint:
+    """The finished iterations of a run, one folder each (`iteration_<i>/`: the rows it added,
+    its trees, its table row written last), and `run.json` naming the run they belong to."""
+
+    def __init__(self, data: DataDir, config: Config, key: dict[str, Any]) -> None:
+        self.data, self.config, self.key = data, config, key
+        self.folder = data.dagger_checkpoint(config.model, config.depth)
+
+    def _iteration(self, i: int) -> Path:
+        return self.folder / f"iteration_{i}"
+
+    def load(self) -> DaggerState | None:
+        """The state after the last finished iteration of the same run, or None (and a stale
+        checkpoint is removed)."""
+        from dockxai.distillation import DaggerState
+        from dockxai.storage import read_table
+        from dockxai.trees.export import load_model
+
+        run_file = self.folder / "run.json"
+        try:
+            run = json.loads(run_file.read_text())
+        except (OSError, ValueError):
+            run = None
+        if run is None or run.get("key") != json.loads(json.dumps(self.key)):
+            self.remove()
+            return None
+        finished = 0
+        while finished <= self.config.iterations and (self._iteration(finished) / "record.json").exists():
+            finished += 1
+        if finished == 0:
+            return None
+        try:
+            frames, records, models = [], [], []
+            for i in range(finished):
+                folder = self._iteration(i)
+                frames.append(read_table(folder / "rows.parquet"))
+                records.append(json.loads((folder / "record.json").read_text()))
+                models.append({action: load_model(folder / f"{action}.json") for action in ACTION_COLUMNS})
+        except (OSError, ValueError, DockxaiError):
+            self.remove()  # an unreadable checkpoint is started afresh
+            return None
+        aggregate = pd.concat(frames, ignore_index=True)
+        return DaggerState(finished - 1, aggregate, records, models, run.get("expert"))
+
+    def save(self, state: DaggerState) -> None:
+        """Keep iteration `state.iteration`: its rows, trees and table row (last)."""
+        from dockxai.storage import write_table
+        from dockxai.trees.export import save_model
+
+        self.data.create(self.folder)
+        if state.iteration == 0:
+            _write_json(self.folder / "run.json", {"key": self.key, "expert": state.expert})
+        folder = self._iteration(state.iteration)
+        self.data.create(folder)
+        source = state.aggregate["source"]
+        rows = state.aggregate[source == ("agent" if state.iteration == 0 else f"iteration {state.iteration}")]
+        write_table(rows.reset_index(drop=True), folder / "rows.parquet", {"stage": "dagger", "checkpoint": True})
+        for action, model in state.models[-1].items():
+            save_model(model, folder / f"{action}.json", provenance={"stage": "dagger", "checkpoint": True})
+        _write_json(folder / "record.json", state.records[-1])
+
+    def remove(self) -> None:
+        shutil.rmtree(self.folder, ignore_errors=True)
+
+
+def _write_json(path: Path, document: Any) -> None:
+    """Write `document` as JSON atomically (numpy scalars as numbers, NaN as JSON's NaN)."""
+    def plain(value: Any) -> Any:
+        if isinstance(value, np.generic):
+            return value.item()
+        raise TypeError(f"cannot write {type(value).__name__} to a checkpoint")
+
+    with atomic_path(path) as temporary:
+        temporary.write_text(json.dumps(document, default=plain))
