@@ -23,6 +23,10 @@ EPISODES := $(DATA)/episodes.parquet
 LMT := $(DATA)/metrics/lmt.parquet
 ORT := $(foreach a,$(ACTIONS),$(DATA)/metrics/ort_$(a).parquet)
 NNRT := $(foreach a,$(ACTIONS),$(DATA)/metrics/nnrt_$(a).parquet)
+DAGGER_DEPTH := 3
+DAGGER := $(DATA)/metrics/dagger_ort_$(DAGGER_DEPTH).parquet
+UNTIL_DOCKED := $(DATA)/episodes_until_docked.parquet
+ORT_UNTIL_DOCKED := $(foreach a,$(ACTIONS),$(DATA)/metrics/ort-untildocked_$(a).parquet)
 EVALUATION := $(DATA)/evaluation/closed_loop.parquet
 REPORT := $(DATA)/report/index.html
 
@@ -63,7 +67,19 @@ $(DATA)/metrics/ort_%.parquet: $(EPISODES) | $(STAMP)
 $(DATA)/metrics/nnrt_%.parquet: $(EPISODES) | $(STAMP)
 	$(FIT) fit-nnrt --action $* --max-depth 4 --lambdas 1e-6
 
-$(EVALUATION): $(AGENT) $(LMT) $(ORT) $(NNRT) | $(STAMP)
+# DAgger's five depth-3 ORTs; one process for its fits, as make runs another stage beside it.
+$(DAGGER): $(EPISODES) $(AGENT) | $(STAMP)
+	$(FIT) dagger --model ort --depth $(DAGGER_DEPTH) --jobs 1
+
+# The thesis' heuristic as a comparison arm: the same starts, each episode cut where it first
+# docks, and plain imitation on it up to DAgger's depth.
+$(UNTIL_DOCKED): $(AGENT) | $(STAMP)
+	$(FIT) collect --episodes 500 --until-docked --force
+
+$(DATA)/metrics/ort-untildocked_%.parquet: $(UNTIL_DOCKED) | $(STAMP)
+	$(FIT) fit-ort --episodes-table until-docked --action $* --max-depth $(DAGGER_DEPTH) --jobs 1
+
+$(EVALUATION): $(AGENT) $(LMT) $(ORT) $(NNRT) $(DAGGER) $(ORT_UNTIL_DOCKED) | $(STAMP)
 	$(DOCKXAI) evaluate
 
 $(REPORT): $(EVALUATION) | $(STAMP)

@@ -134,13 +134,14 @@ def collect_command(
     seconds: int = option(collect.Config, "seconds"),
     phase: str = option(collect.Config, "phase"),
     split: str = option(collect.Config, "split", default=collect.split_text(collect.Config.split)),
+    until_docked: bool = option(collect.Config, "until_docked", "--until-docked"),
     agent: Path = option(collect.Config, "agent"),
     force: bool = typer.Option(False, help="Overwrite an existing dataset."),
 ) -> None:
-    """Record the agent's actions over random starts into DATA_DIR/episodes.parquet."""
+    """Record the agent's actions over random starts into DATA_DIR/episodes.parquet (or episodes_until_docked.parquet)."""
     options = settings(context)
     config = collect.Config(episodes=episodes, seconds=seconds, phase=phase.upper(), split=collect.parse_split(split),
-                            seed=options.seed, agent=agent)
+                            seed=options.seed, until_docked=until_docked, agent=agent)
     show(collect.run(config, options.data, force=force, quiet=options.quiet).output())
 
 
@@ -169,11 +170,14 @@ def fit_ort_command(
     lambdas: str = option(fit_ort.Config, "lambdas", default=number_list(fit_ort.Config.lambdas)),
     restarts: int = option(fit_ort.Config, "restarts"),
     jobs: int = option(fit_ort.Config, "jobs"),
+    episodes_table: str = option(fit_ort.Config, "episodes_table"),
 ) -> None:
-    """Optimal regression trees per depth; writes DATA_DIR/models/ort/ACTION/depth_D.json and metrics/ort_ACTION.parquet."""
+    """Optimal regression trees per depth; writes DATA_DIR/models/ort/ACTION/depth_D.json and metrics/ort_ACTION.parquet
+    (with --episodes-table until-docked: models/ort-untildocked/... and metrics/ort-untildocked_ACTION.parquet)."""
     options = settings(context)
     config = fit_ort.Config(action=action, max_depth=max_depth, restarts=restarts, jobs=jobs, seed=options.seed,
-                            lambdas=parse_numbers("lambdas", lambdas, number_list(fit_ort.Config.lambdas)))
+                            lambdas=parse_numbers("lambdas", lambdas, number_list(fit_ort.Config.lambdas)),
+                            episodes_table=episodes_table.lower())
     show(fit_ort.run(config, options.data, quiet=options.quiet).output())
 
 
@@ -204,6 +208,7 @@ def dagger_command(
     iterations: int = option(dagger.Config, "iterations"),
     episodes: int = option(dagger.Config, "episodes"),
     seconds: int = option(dagger.Config, "seconds"),
+    validation_seconds: int = option(dagger.Config, "validation_seconds"),
     beta: float = option(dagger.Config, "beta"),
     weighting: str = option(dagger.Config, "weighting"),
     validation_episodes: int = option(dagger.Config, "validation_episodes"),
@@ -217,7 +222,7 @@ def dagger_command(
     DATA_DIR/models/dagger-MODEL/ACTION/depth_D.json, metrics/dagger_MODEL_D.parquet and dagger/MODEL_D_episodes.parquet."""
     options = settings(context)
     config = dagger.Config(model=model.lower(), depth=depth, iterations=iterations, episodes=episodes, seconds=seconds,
-                           beta=beta, weighting=weighting.lower(), validation_episodes=validation_episodes,
+                           validation_seconds=validation_seconds, beta=beta, weighting=weighting.lower(), validation_episodes=validation_episodes,
                            regression_lambda=regression_lambda, restarts=restarts, jobs=jobs, phase=phase.upper(),
                            seed=options.seed, agent=agent)
     show(dagger.run(config, options.data, quiet=options.quiet).output())

@@ -51,6 +51,35 @@ def episodes_frame(result: Rollout, splits: np.ndarray) -> pd.DataFrame:
     return frame
 
 
+def first_docked_seconds(result: Rollout, berth: np.ndarray) -> np.ndarray:
+    """(N,) first second k >= 1 at which each vessel of a recorded rollout met the docking
+    criterion (`DockingCriterion`, on its pose and the velocities u, v, r it observed) before any
+    collision; -1 where it never did. berth is (N, 3) or (3,)."""
+    from dockxai.simulation.core import DockingCriterion
+
+    poses, states, alive = result.poses[1:], result.states[1:], result.alive[1:]
+    steps, n = alive.shape
+    velocities = states[:, :, [STATE_COLUMNS.index(name) for name in ("u", "v", "r")]]
+    berths = np.broadcast_to(np.asarray(berth, dtype=float), (n, 3))
+    holds = DockingCriterion().holds(poses.reshape(-1, 3), velocities.reshape(-1, 3), np.tile(berths, (steps, 1)))
+    holds = holds.reshape(steps, n) & alive
+    return np.where(holds.any(axis=0), np.argmax(holds, axis=0) + 1, -1)
+
+
+def cut_at_docking(frame: pd.DataFrame, first_docked: np.ndarray) -> pd.DataFrame:
+    """The rows of an episodes table (`episodes_frame`) before each episode's first docked
+    second (the thesis' heuristic: record an episode until the docking criterion holds). An
+    episode that docks counts as docked and not collided (a later collision is cut away); the
+    others keep every row."""
+    docked_at = np.asarray(first_docked)[frame["episode"].to_numpy()]
+    keep = (docked_at < 0) | (frame["t"].to_numpy() < docked_at)
+    cut = frame[keep].reset_index(drop=True)
+    ends_docked = np.asarray(first_docked)[cut["episode"].to_numpy()] >= 0
+    cut["docked"] = ends_docked
+    cut["collided"] = cut["collided"].to_numpy() & ~ends_docked
+    return cut
+
+
 def summary_table(frame: pd.DataFrame) -> pd.DataFrame:
     """Samples, episodes, collisions and docked episodes per split, and the fraction of samples."""
     episodes = frame.groupby("episode").first()

@@ -113,11 +113,11 @@ register_model_kind(ModelKind("dagger-lmt", "dockxai dagger --model lmt --depth 
 DAGGER_KINDS = {"ort": "dagger-ort", "lmt": "dagger-lmt"}
 """The model kind `dockxai dagger --model M` writes, by M."""
 
-EPISODES_TABLES = {"agent": "episodes", "until-docked": "episodes_until_docked"}
-"""Datasets of the agent's episodes (`fit-ort --episodes-table NAME`) -> their name in TABLES."""
+EPISODES_TABLES = {"episodes": "episodes", "until-docked": "episodes_until_docked"}
+"""The agent's episodes tables by their `fit-ort --episodes-table` name -> their name in TABLES."""
 
-ORT_KINDS = {"agent": "ort", "until-docked": "ort-untildocked"}
-"""The ORT model kind fitted on each dataset of EPISODES_TABLES."""
+ORT_KINDS = {"episodes": "ort", "until-docked": "ort-untildocked"}
+"""The ORT model kind fitted on each table of EPISODES_TABLES."""
 
 
 @dataclass(frozen=True)
@@ -459,9 +459,9 @@ class DataDir:
     def ort_log(self, action: str) -> TableFile:
         return self.table("ort_log", action=action)
 
-    def episodes_table(self, dataset: str) -> TableFile:
-        """The episodes of a dataset of EPISODES_TABLES (`agent` is `episodes`)."""
-        return self.table(EPISODES_TABLES[dataset])
+    def episodes_table(self, name: str) -> TableFile:
+        """An episodes table by its `--episodes-table` name (EPISODES_TABLES)."""
+        return self.table(EPISODES_TABLES[name])
 
     @property
     def episodes_until_docked(self) -> TableFile:

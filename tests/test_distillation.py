@@ -66,10 +66,8 @@ class UnstablePlant:
         docked = ~collided & near[-1]
         last_away = np.where(near.all(axis=0), -1, seconds - np.argmax(~near[::-1], axis=0))
         time_to_dock = np.where(docked, last_away + 1, np.nan)
-        zeros = np.zeros((n, 3))
         return Rollout(states=states, actions=None, poses=None, rewards=None, alive=alive, collided=collided,
-                       collision_time=collision_time, docked=docked, time_to_dock=time_to_dock,
-                       least_d_obs=np.zeros(n), returns=np.zeros(n), final_eta=zeros, final_nu=zeros)
+                       docked=docked, time_to_dock=time_to_dock, least_d_obs=np.zeros(n), returns=np.zeros(n))
 
     def weigh(self, kind, rows, expert, rng):
         return np.abs(rows["x"].to_numpy())  # a stand-in: only the bookkeeping is tested with it
@@ -137,6 +135,22 @@ def test_same_seed_same_run(toy_run):
     timing = [c for c in result.table.columns if c.endswith("_seconds")]
     pd.testing.assert_frame_equal(result.table.drop(columns=timing), again.table.drop(columns=timing))
     pd.testing.assert_frame_equal(result.aggregate, again.aggregate)
+
+
+def test_a_run_resumed_after_an_iteration_is_the_same_run(toy_run):
+    initial, result = toy_run
+    states = []
+    dagger(initial, deadbeat_expert, depth_one_tree(), UnstablePlant(), TOY, on_iteration=states.append)
+    assert [s.iteration for s in states] == list(range(TOY.iterations + 1))
+    assert [len(s.records) for s in states] == [i + 1 for i in range(TOY.iterations + 1)]
+    resumed = dagger(initial, deadbeat_expert, depth_one_tree(), UnstablePlant(), TOY, resume=states[1])
+    timing = [c for c in result.table.columns if c.endswith("_seconds")]
+    pd.testing.assert_frame_equal(resumed.table.drop(columns=timing), result.table.drop(columns=timing))
+    pd.testing.assert_frame_equal(resumed.aggregate, result.aggregate)
+    assert resumed.kept_iteration == result.kept_iteration
+    with pytest.raises(ValueError, match="cannot resume"):
+        dagger(initial, deadbeat_expert, depth_one_tree(), UnstablePlant(), DaggerConfig(**{**TOY.__dict__, "iterations": 1}),
+               resume=states[3])
 
 
 # ---------------------------------------------------------------------------------------------

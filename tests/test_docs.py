@@ -18,7 +18,7 @@ def _generator(name: str):
 def test_cli_reference_is_up_to_date():
     module = _generator("generate_cli_reference")
     assert (DOCS / "cli.md").read_text() == module.reference(), "docs/cli.md is stale: run `make docs`"
-    for command in ("collect", "simulate", "train-agent", "fit-lmt", "evaluate", "report"):
+    for command in ("collect", "simulate", "train-agent", "fit-lmt", "dagger", "evaluate", "report"):
         assert f"## dockxai {command}" in module.reference()
     assert "`--steps`" not in module.reference()  # a hidden alias of simulate --seconds
 

@@ -12,12 +12,12 @@ from pathlib import Path
 import pytest
 
 from dockxai.layout import DataDir
-from dockxai.stages import collect, evaluate, fit_lmt, fit_nnrt, fit_ort, report, simulate, train_agent
+from dockxai.stages import collect, dagger, evaluate, fit_lmt, fit_nnrt, fit_ort, report, simulate, train_agent
 from dockxai.stages._config import field_docs
 from dockxai.stages._output import ResultTable
 
 PACKAGE = Path(__file__).resolve().parents[1] / "dockxai"
-STAGES = (collect, evaluate, fit_lmt, fit_nnrt, fit_ort, report, simulate, train_agent)
+STAGES = (collect, dagger, evaluate, fit_lmt, fit_nnrt, fit_ort, report, simulate, train_agent)
 PIPELINE = ("dockxai.stages", "dockxai.cli", "dockxai.report")
 
 

@@ -73,7 +73,10 @@ class DaggerConfig:
     episodes: int = 100
     """New episodes rolled out per iteration."""
     seconds: int = 1000
-    """Length of every new episode and every validation episode (s, 1 Hz)."""
+    """Length of every new episode (s, 1 Hz), and of the validation episodes unless
+    `validation_seconds` is given."""
+    validation_seconds: int | None = None
+    """Length of the closed-loop validation episodes (s); None: `seconds`."""
     beta: float = 0.5
     """The expert acts with probability beta**i at each vessel-step of iteration i (0: never)."""
     validation_episodes: int = 200
@@ -98,6 +101,8 @@ class DaggerConfig:
         whole("episodes", 1)
         whole("seconds", 1)
         whole("validation_episodes", 1)
+        if self.validation_seconds is not None:
+            whole("validation_seconds", 1)
         whole("seed", 0)
         if not 0.0 <= self.beta <= 1.0:
             raise ValueError(f"beta must be in [0, 1], got {self.beta!r}")
@@ -105,6 +110,11 @@ class DaggerConfig:
             raise ValueError(f"validation_fraction must be in [0, 1), got {self.validation_fraction!r}")
         if self.weighting not in WEIGHTINGS:
             raise ValueError(f"unknown weighting '{self.weighting}'; valid: {', '.join(WEIGHTINGS)}")
+
+    @property
+    def judged_seconds(self) -> int:
+        """Length of the closed-loop validation episodes (s)."""
+        return self.seconds if self.validation_seconds is None else self.validation_seconds
 
     def expert_probability(self, iteration: int) -> float:
         """Probability that the expert acts at a vessel-step of `iteration` (>= 1): beta**i."""
@@ -370,8 +380,8 @@ def dagger(
         aggregate = _initial_aggregate(initial, states, actions)
         expert_summary = None
         if config.evaluate_expert:
-            expert_summary = closed_loop(environment, expert, validation_starts, config.seconds,
-                                         _stepper(report, 0, "expert", config.seconds))
+            expert_summary = closed_loop(environment, expert, validation_starts, config.judged_seconds,
+                                         _stepper(report, 0, "expert", config.judged_seconds))
         if config.weighting != "none":
             aggregate["criticality"] = _weigh(environment, config, aggregate, expert, 0, report)
         rows: list[dict[str, Any]] = []
@@ -416,13 +426,13 @@ def dagger(
                       episodes_in_aggregate=int(aggregate["episode"].nunique()))
         record.update(_offline_scores(controller, test, states, actions))
         started = time.perf_counter()
-        record.update(closed_loop(environment, controller, validation_starts, config.seconds,
-                                  _stepper(report, iteration, "validate", config.seconds)))
+        record.update(closed_loop(environment, controller, validation_starts, config.judged_seconds,
+                                  _stepper(report, iteration, "validate", config.judged_seconds)))
         record["validation_seconds"] = time.perf_counter() - started
         rows.append(record)
         iteration_models.append(models)
         if on_iteration is not None:
-            on_iteration(DaggerState(iteration, aggregate, rows, iteration_models, expert_summary))
+            on_iteration(DaggerState(iteration, aggregate, list(rows), list(iteration_models), expert_summary))
 
     table = pd.DataFrame(rows)
     kept = select_iteration(table)

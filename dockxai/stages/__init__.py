@@ -11,5 +11,5 @@ Every stage module has the same shape:
 Importing a stage module is cheap, because the CLI imports every one for its Config: torch,
 scikit-learn, matplotlib and joblib are imported inside `run` (and the helpers it calls).
 
-Modules: collect, fit_lmt, fit_ort, fit_nnrt, simulate, evaluate, report, train_agent.
+Modules: collect, fit_lmt, fit_ort, fit_nnrt, dagger, simulate, evaluate, report, train_agent.
 """

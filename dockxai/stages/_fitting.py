@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import pandas as pd
@@ -49,10 +50,11 @@ def split_scores(split: str, model: Any, X: pd.DataFrame, y: pd.Series) -> dict[
 
 def save_best_per_depth(
     data: DataDir, stage: str, kind: str, action: str, fits: list[tuple[dict[str, Any], Any]],
-    columns: Sequence[str], settings: dict[str, Any], seed: int,
+    columns: Sequence[str], settings: dict[str, Any], seed: int, inputs: Sequence[Path] | None = None,
 ) -> pd.DataFrame:
     """Mark the best fit of each depth (by validation R^2) as `chosen`, save those models where
-    `data.model(kind, action, depth)` names them, and return the table of every fit."""
+    `data.model(kind, action, depth)` names them, and return the table of every fit. The models'
+    provenance hashes `inputs` (default: the episodes table)."""
     from dockxai.trees.export import save_model
 
     table = pd.DataFrame([row for row, _ in fits], columns=[c for c in columns if c != "chosen"])
@@ -62,7 +64,7 @@ def save_best_per_depth(
         row, model = fits[index]
         chosen = {key: row[key] for key in ("depth", "regression_lambda", "cp") if key in row}
         record = provenance(stage, parameters={**settings, "action": action, **chosen}, seed=seed,
-                            inputs=[data.episodes.path])
+                            inputs=[data.episodes.path] if inputs is None else inputs)
         path = data.model(kind, action, row["depth"])
         data.create(path.parent)
         save_model(model, path, provenance=record)

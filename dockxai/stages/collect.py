@@ -4,6 +4,11 @@ Each episode starts from the learning phase's start region and runs for `seconds
 until the hull touches land. A row holds what the agent observed at second t (raw states) and
 the action it answered (normalized); the state of a collision has no action and no row.
 Whole episodes are split into train / validation / test.
+
+`--until-docked` ends each episode at the second where the docking criterion first holds (the
+thesis' dataset heuristic, section 5.1; the docked state has no row) and writes the separate
+table `episodes_until_docked.parquet`, so the main dataset stays as it is; the episodes are those
+`collect` draws for the same options and seed.
 """
 
 from __future__ import annotations
@@ -15,7 +20,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from dockxai.dataset import SPLITS, assign_splits, episodes_frame, summary_table
+from dockxai.dataset import SPLITS, assign_splits, cut_at_docking, episodes_frame, first_docked_seconds, summary_table
 from dockxai.errors import DockxaiError
 from dockxai.layout import DataDir
 from dockxai.progress import progress_bar
@@ -38,6 +43,8 @@ class Config:
     """Percent of whole episodes in train/validation/test."""
     seed: int = 0
     """Seed of the starts and of the split."""
+    until_docked: bool = False
+    """End each episode where the docking criterion first holds; writes episodes_until_docked.parquet, not episodes.parquet."""
     agent: Path | None = field(default=None, compare=False)
     """Agent file (default: the shipped agent)."""
 
@@ -52,8 +59,9 @@ class Config:
 
     def parameters(self) -> dict[str, Any]:
         """The provenance record's parameters (the agent is recorded by its SHA-256)."""
-        return {"episodes": self.episodes, "seconds": self.seconds, "phase": self.phase, "split": list(self.split),
-                "seed": self.seed}
+        parameters = {"episodes": self.episodes, "seconds": self.seconds, "phase": self.phase,
+                      "split": list(self.split), "seed": self.seed}
+        return {**parameters, "until_docked": True} if self.until_docked else parameters
 
 
 def parse_split(text: str) -> tuple[float, float, float]:
@@ -93,14 +101,15 @@ class Summary:
 
 
 def run(config: Config, data: DataDir, *, force: bool = False, quiet: bool = False) -> Summary:
-    """Write (or, when it matches `config` and the agent, reuse) the episodes table."""
+    """Write (or, when it matches `config` and the agent, reuse) the episodes table (the
+    until-docked one with `config.until_docked`)."""
     from dockxai.agent.policy import load_policy, use_one_thread
     from dockxai.simulation.phases import start_region
     from dockxai.simulation.rollout import rollout
 
     agent = load_policy(config.agent)
     use_one_thread()
-    episodes = data.episodes
+    episodes = data.episodes_until_docked if config.until_docked else data.episodes
     parameters = {**config.parameters(), "agent_sha256": agent.sha256}
     if episodes.exists() and not force and _existing_matches(episodes.path, episodes.provenance(), parameters):
         return Summary(episodes.path, summary_table(episodes.read()), True)
@@ -111,6 +120,8 @@ def run(config: Config, data: DataDir, *, force: bool = False, quiet: bool = Fal
         task = bar.add_task(f"collecting {config.episodes} episodes", total=config.seconds, status="")
         result = rollout(agent.policy.act, eta, nu, target, config.seconds, on_step=lambda k: bar.update(task, completed=k))
     frame = episodes_frame(result, splits)
+    if config.until_docked:
+        frame = cut_at_docking(frame, first_docked_seconds(result, target))
     record = provenance("collect", parameters=parameters, seed=config.seed, inputs=[agent.path] if agent.path else [])
     record["samples_per_split"] = {split: int((frame["split"] == split).sum()) for split in SPLITS}
     episodes.write(frame, record)

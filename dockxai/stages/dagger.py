@@ -74,7 +74,9 @@ class Config:
     episodes: int = 100
     """New episodes rolled out per iteration."""
     seconds: int = 1000
-    """Length of every new and every validation episode (s)."""
+    """Length of every new episode (s)."""
+    validation_seconds: int = 1000
+    """Length of every closed-loop validation episode (s), as long as evaluate's."""
     beta: float = 0.5
     """The agent acts with probability beta^i at each vessel-step of iteration i, the trees otherwise (0: trees only)."""
     weighting: str = "none"
@@ -101,6 +103,7 @@ class Config:
         at_least("iterations", self.iterations, 0)
         at_least("episodes", self.episodes, 1)
         at_least("seconds", self.seconds, 1)
+        at_least("validation_seconds", self.validation_seconds, 1)
         if not (isinstance(self.beta, (int, float)) and 0.0 <= self.beta <= 1.0):
             raise DockxaiError(f"--beta must be between 0 and 1 (the agent's share at iteration 1), got {self.beta}")
         one_of("weighting", self.weighting, WEIGHTINGS)
@@ -131,14 +134,14 @@ class Config:
     def settings(self) -> dict[str, Any]:
         """What the provenance of every file records."""
         return {"model": self.model, "depth": self.depth, "iterations": self.iterations, "episodes": self.episodes,
-                "seconds": self.seconds, "beta": self.beta, "weighting": self.weighting,
+                "seconds": self.seconds, "validation_seconds": self.validation_seconds, "beta": self.beta, "weighting": self.weighting,
                 "validation_episodes": self.validation_episodes, "phase": self.phase, "fit": self.fit_settings()}
 
     def dagger_config(self) -> DaggerConfig:
         from dockxai.distillation import DaggerConfig
 
         return DaggerConfig(iterations=self.iterations, episodes=self.episodes, seconds=self.seconds,
-                            beta=float(self.beta), validation_episodes=self.validation_episodes,
+                            validation_seconds=self.validation_seconds, beta=float(self.beta), validation_episodes=self.validation_episodes,
                             weighting=self.weighting, seed=self.seed)
 
 
@@ -168,8 +171,9 @@ class Summary:
                          rate(row.collision_rate, row.collision_low, row.collision_high),
                          rate(row.docked_rate, row.docked_low, row.docked_high), seconds(row.mean_time_to_dock),
                          f"{row.fit_seconds:.0f}", f"{np.nansum(steps):.0f}", "kept" if row.kept else ""))
-        title = (f"DAgger, five {c.kind} trees of depth {c.depth}: {c.validation_episodes} validation starts of {c.seconds} s "
-                 f"({c.phase}), {c.episodes} new episodes per iteration, beta {c.beta:g}, weighting {c.weighting}")
+        title = (f"DAgger, five {c.kind} trees of depth {c.depth}: {c.validation_episodes} validation starts of "
+                 f"{c.validation_seconds} s ({c.phase}), {c.episodes} new episodes of {c.seconds} s per iteration, "
+                 f"beta {c.beta:g}, weighting {c.weighting}")
         columns = ("iteration", "p agent", "rows", *(f"test R^2 {a}" for a in ACTION_COLUMNS), "collided [95 %]",
                    "docked [95 %]", "dock (s)", "fit s", "iteration s", "")
         lines: Output = [ResultTable(title, columns, tuple(rows), labels=0)]

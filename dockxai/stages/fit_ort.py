@@ -4,7 +4,9 @@ For every depth 1..max_depth and every lasso weight, an OptimalTreeRegressor is 
 training split with cp tuned on the validation split; the tree with the best validation R^2 of
 each depth is written to `models/ort/<action>/depth_<d>.json` (raw units: splits read in metres,
 m/s and radians), and every fit is logged to `metrics/ort_<action>.parquet` (the thesis'
-Figure 4.8 and Tables 4.4-4.8 come from it).
+Figure 4.8 and Tables 4.4-4.8 come from it). `--episodes-table until-docked` fits on the episodes
+of `collect --until-docked` instead, into the model kind `ort-untildocked` and its own log
+`metrics/ort-untildocked_<action>.parquet`: plain imitation on the thesis' dataset heuristic.
 """
 
 from __future__ import annotations
@@ -16,9 +18,9 @@ from typing import Any
 import pandas as pd
 
 from dockxai.errors import DockxaiError
-from dockxai.layout import DataDir
+from dockxai.layout import EPISODES_TABLES, ORT_KINDS, DataDir
 from dockxai.progress import progress_bar
-from dockxai.stages._config import at_least, between, check_penalties
+from dockxai.stages._config import at_least, between, check_penalties, one_of
 from dockxai.stages._fitting import ActionSplits, check_action, save_best_per_depth, split_scores
 from dockxai.stages._output import Output, ResultTable
 from dockxai.storage import provenance
@@ -47,9 +49,12 @@ class Config:
     """Candidate thresholds per state."""
     seed: int = 0
     """Seed of the local search."""
+    episodes_table: str = "episodes"
+    """Fit on `episodes` (collect) or `until-docked` (collect --until-docked; writes the model kind ort-untildocked)."""
 
     def __post_init__(self) -> None:
         check_action(self.action)
+        one_of("episodes_table", self.episodes_table, tuple(EPISODES_TABLES))
         between("max_depth", self.max_depth, 1, DEPTH_LIMIT)
         check_penalties("lambdas", self.lambdas)
         at_least("restarts", self.restarts, 1)
@@ -62,10 +67,16 @@ class Config:
     def actions(self) -> tuple[str, ...]:
         return check_action(self.action)
 
+    @property
+    def kind(self) -> str:
+        """The model kind written: `ort`, or `ort-untildocked` for the until-docked episodes."""
+        return ORT_KINDS[self.episodes_table]
+
     def settings(self) -> dict[str, Any]:
         """What the provenance of every file records (the action is added per file)."""
-        return {"max_depth": self.max_depth, "lambdas": list(self.lambdas), "restarts": self.restarts,
-                "min_samples_leaf": self.min_samples_leaf, "max_bins": self.max_bins}
+        settings = {"max_depth": self.max_depth, "lambdas": list(self.lambdas), "restarts": self.restarts,
+                    "min_samples_leaf": self.min_samples_leaf, "max_bins": self.max_bins}
+        return settings if self.episodes_table == "episodes" else {**settings, "episodes_table": self.episodes_table}
 
 
 @dataclass(frozen=True)
@@ -73,6 +84,7 @@ class Summary:
     """The search log of each action (the columns of `TABLES["ort_log"]`)."""
 
     logs: dict[str, pd.DataFrame]
+    kind: str = "ort"
 
     def output(self) -> Output:
         tables: Output = []
@@ -82,7 +94,7 @@ class Summary:
                  f"{row.validation_r2:.4f}", f"{row.test_mae:.4f}", f"{row.test_mse:.4f}", f"{row.test_r2:.4f}",
                  f"{log.loc[log['depth'] == row.depth, 'fit_seconds'].sum():.1f}")
                 for row in log[log["chosen"]].itertuples(index=False))
-            tables.append(ResultTable(f"ORT {name}: best tree per depth (by validation R^2)",
+            tables.append(ResultTable(f"{self.kind.upper()} {name}: best tree per depth (by validation R^2)",
                                       ("depth", "lambda", "cp", "leaves", "validation R^2", "test MAE", "test MSE",
                                        "test R^2", "fit s"), rows, labels=0))
         return tables
@@ -93,7 +105,7 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
 
     The dataset is checked before anything is written; problems raise DockxaiError.
     """
-    episodes = data.episodes.read()
+    episodes = data.episodes_table(config.episodes_table).read()
     splits = {name: ActionSplits.of(episodes, name) for name in config.actions}
     logs = {}
     with progress_bar(quiet=quiet) as progress:
@@ -101,7 +113,7 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
         for name, action_splits in splits.items():
             fits = _fit_all(action_splits, name, config, progress, task)
             logs[name] = _write_results(data, name, fits, config)
-    return Summary(logs)
+    return Summary(logs, config.kind)
 
 
 def _fit_all(splits: ActionSplits, action: str, config: Config, progress: Any, task: Any) -> list[tuple[dict[str, Any], Any]]:
@@ -146,9 +158,10 @@ def _fit_one(splits: ActionSplits, action: str, depth: int, regression_lambda: f
 
 def _write_results(data: DataDir, action: str, fits: list[tuple[dict[str, Any], Any]], config: Config) -> pd.DataFrame:
     """Save the best tree of each depth (by validation R^2) and the search log; returns the log."""
-    log_file = data.ort_log(action)
-    log = save_best_per_depth(data, "fit-ort", "ort", action, fits, list(log_file.spec.schema), config.settings(),
-                              config.seed)
+    log_file = data.model_log(config.kind, action)
+    inputs = [data.episodes_table(config.episodes_table).path]
+    log = save_best_per_depth(data, "fit-ort", config.kind, action, fits, list(log_file.spec.schema), config.settings(),
+                              config.seed, inputs=inputs)
     log_file.write(log, provenance("fit-ort", parameters={**config.settings(), "action": action}, seed=config.seed,
-                                   inputs=[data.episodes.path]))
+                                   inputs=inputs))
     return log

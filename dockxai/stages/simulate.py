@@ -269,6 +269,8 @@ def best_depth(data: DataDir, kind: str, action: str) -> int:
         chosen = data.chosen_depths.read()
         if action in set(chosen["action"]):
             return int(chosen.loc[chosen["action"] == action, "depth"].iloc[0])
+    if MODEL_KINDS[kind].log is None:
+        raise DockxaiError(f"--replace: {kind} has no depth search to pick 'best' from; give the depth, e.g. all={kind}:3")
     log = data.model_log(kind, action)
     if not log.exists():
         raise DockxaiError(f"no {kind.upper()} search log for {action} at {log.path}; run `{log.made_by}`")
