@@ -219,12 +219,13 @@ def dagger_command(
     agent: Path = option(dagger.Config, "agent"),
 ) -> None:
     """Distil the agent into five trees of one depth by dataset aggregation (DAgger); writes
-    DATA_DIR/models/dagger-MODEL/ACTION/depth_D.json, metrics/dagger_MODEL_D.parquet and dagger/MODEL_D_episodes.parquet."""
+    DATA_DIR/models/dagger-MODEL/ACTION/depth_D.json, metrics/dagger_MODEL_D.parquet and
+    dagger/MODEL_D_episodes.parquet."""
     options = settings(context)
     config = dagger.Config(model=model.lower(), depth=depth, iterations=iterations, episodes=episodes, seconds=seconds,
-                           validation_seconds=validation_seconds, beta=beta, weighting=weighting.lower(), validation_episodes=validation_episodes,
-                           regression_lambda=regression_lambda, restarts=restarts, jobs=jobs, phase=phase.upper(),
-                           seed=options.seed, agent=agent)
+                           validation_seconds=validation_seconds, beta=beta, weighting=weighting.lower(),
+                           validation_episodes=validation_episodes, regression_lambda=regression_lambda,
+                           restarts=restarts, jobs=jobs, phase=phase.upper(), seed=options.seed, agent=agent)
     show(dagger.run(config, options.data, quiet=options.quiet).output())
 
 

@@ -5,6 +5,7 @@ plain imitation on it (`fit-ort --episodes-table until-docked`)."""
 from __future__ import annotations
 
 import json
+import shutil
 from dataclasses import fields
 
 import numpy as np
@@ -18,11 +19,12 @@ from dockxai.storage import file_hash, read_provenance
 from tests.synthetic_episodes import episodes_table, write_episodes
 
 DEPTH = 2
-TINY = dict(depth=DEPTH, iterations=2, episodes=3, seconds=40, validation_episodes=4, jobs=1)
+TINY = dict(depth=DEPTH, iterations=2, episodes=3, seconds=40, validation_seconds=60, validation_episodes=4, jobs=1)
 
 
 def tiny_run(data_dir, **options):
-    write_episodes(data_dir, episodes_table(rows_per_episode=120))
+    if not DataDir(data_dir).episodes.exists():  # rewritten, it would be a new input (its provenance's time)
+        write_episodes(data_dir, episodes_table(rows_per_episode=120))
     return dagger.run(dagger.Config(**{**TINY, **options}), DataDir(data_dir), quiet=True)
 
 
@@ -106,9 +108,10 @@ def test_same_seed_same_files_and_an_interrupted_run_resumes(first_run, tmp_path
             raise KeyboardInterrupt
 
     monkeypatch.setattr(dagger._Checkpoint, "save", save_then_stop)
+    data = DataDir(tmp_path)
+    shutil.copyfile(DataDir(folder).episodes.path, data.episodes.path)  # the same input, byte for byte
     with pytest.raises(KeyboardInterrupt):
         tiny_run(tmp_path)
-    data = DataDir(tmp_path)
     assert not data.dagger_metrics("ort", DEPTH).exists() and not data.model("dagger-ort", "f1", DEPTH).exists()
     assert (data.dagger_checkpoint("ort", DEPTH) / "iteration_1" / "record.json").exists()
 
@@ -155,8 +158,10 @@ def test_bad_options_give_one_line_and_a_non_zero_exit(run_cli, tmp_path, argume
 def test_the_stage_defaults_are_the_librarys():
     from dockxai.distillation import DaggerConfig
 
-    for name in ("iterations", "episodes", "seconds", "beta", "weighting"):
+    for name in ("iterations", "episodes", "beta", "weighting"):
         assert getattr(dagger.Config, name) == getattr(DaggerConfig, name), name
+    assert dagger.Config.seconds == collect.Config.seconds  # new episodes as long as collect's
+    assert dagger.Config().dagger_config().judged_seconds == dagger.Config.validation_seconds == 1000
     assert dagger.Config.regression_lambda in fit_ort.Config.lambdas
     assert {f.name for f in fields(dagger.Config)} >= {"model", "depth", "validation_episodes", "jobs"}
     assert dagger.Config(model="lmt", depth=3).fit_settings()["max_leaves"] == 8

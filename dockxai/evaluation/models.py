@@ -108,7 +108,8 @@ class ModelLibrary:
             try:
                 estimator = load_model(ref.path)
             except ValueError as error:
-                raise DockxaiError(f"{error}; refit it with `{self.data.model_made_by(ref.kind, ref.action, ref.depth)}`") from None
+                command = self.data.model_made_by(ref.kind, ref.action, ref.depth)
+                raise DockxaiError(f"{error}; refit it with `{command}`") from None
             names = getattr(estimator, "feature_names_in_", None)
             if names is not None and tuple(names) != STATE_COLUMNS:
                 raise DockxaiError(f"{ref.path} was trained on columns {', '.join(map(str, names))}, but the simulator "

@@ -6,6 +6,9 @@ current trees from new starts of the phase's region, labels every visited state 
 deterministic action, appends those episodes to the aggregate (train or validation by episode;
 the test split stays `collect`'s), refits the five trees on all of it and sails them in closed
 loop from fixed validation starts (drawn from their own seed stream, not the evaluation starts).
+New episodes last `collect`'s 500 s, validation episodes evaluate's 1000 s: the trees fail on the
+way in, and a longer new episode adds only seconds of holding the berth, which cost fit time and
+pull the least-squares fits towards states the collected episodes already cover.
 The algorithm is `dockxai.distillation.dagger`; this stage supplies the trees and the files.
 
 The kept iteration (fewest validation collisions, then most docked, then shortest mean time to
@@ -68,19 +71,19 @@ class Config:
     model: str = "ort"
     """Tree family: ort (optimal regression trees, fitted as fit-ort does) or lmt (linear model trees, as fit-lmt)."""
     depth: int = 3
-    """Depth of every tree: the ORT's maximum depth, or for lmt the maximum depth of each action's LMT (at most 2^depth leaves)."""
+    """Depth of every tree: the ORT's maximum depth; for lmt, the maximum depth of each action's LMT (at most 2^depth leaves)."""
     iterations: int = 10
     """DAgger iterations after iteration 0 (plain imitation of the collected episodes)."""
     episodes: int = 100
     """New episodes rolled out per iteration."""
-    seconds: int = 1000
-    """Length of every new episode (s)."""
+    seconds: int = 500
+    """Length of every new episode (s), as collect's: later seconds only add rows of holding the berth, which abound already."""
     validation_seconds: int = 1000
     """Length of every closed-loop validation episode (s), as long as evaluate's."""
     beta: float = 0.5
     """The agent acts with probability beta^i at each vessel-step of iteration i, the trees otherwise (0: trees only)."""
     weighting: str = "none"
-    """State weights from iteration 1: none, criticality (rollout estimate of what a wrong action costs) or proximity (to the shore)."""
+    """State weights from iteration 1: none, criticality (rollouts: what a wrong action there costs) or proximity to the shore."""
     validation_episodes: int = 300
     """Fixed closed-loop validation starts on which the iterations are compared (not the evaluation starts)."""
     regression_lambda: float = fit_ort.Config.lambdas[0]
@@ -134,15 +137,16 @@ class Config:
     def settings(self) -> dict[str, Any]:
         """What the provenance of every file records."""
         return {"model": self.model, "depth": self.depth, "iterations": self.iterations, "episodes": self.episodes,
-                "seconds": self.seconds, "validation_seconds": self.validation_seconds, "beta": self.beta, "weighting": self.weighting,
-                "validation_episodes": self.validation_episodes, "phase": self.phase, "fit": self.fit_settings()}
+                "seconds": self.seconds, "validation_seconds": self.validation_seconds, "beta": self.beta,
+                "weighting": self.weighting, "validation_episodes": self.validation_episodes, "phase": self.phase,
+                "fit": self.fit_settings()}
 
     def dagger_config(self) -> DaggerConfig:
         from dockxai.distillation import DaggerConfig
 
         return DaggerConfig(iterations=self.iterations, episodes=self.episodes, seconds=self.seconds,
-                            validation_seconds=self.validation_seconds, beta=float(self.beta), validation_episodes=self.validation_episodes,
-                            weighting=self.weighting, seed=self.seed)
+                            validation_seconds=self.validation_seconds, beta=float(self.beta),
+                            validation_episodes=self.validation_episodes, weighting=self.weighting, seed=self.seed)
 
 
 @dataclass(frozen=True)
@@ -179,8 +183,9 @@ class Summary:
         lines: Output = [ResultTable(title, columns, tuple(rows), labels=0)]
         if self.agent is not None:
             a = self.agent
-            lines.append(f"agent on the same starts: collided {rate(a['collision_rate'], a['collision_low'], a['collision_high'])}, "
-                         f"docked {rate(a['docked_rate'], a['docked_low'], a['docked_high'])}, "
+            collided = rate(a["collision_rate"], a["collision_low"], a["collision_high"])
+            docked = rate(a["docked_rate"], a["docked_low"], a["docked_high"])
+            lines.append(f"agent on the same starts: collided {collided}, docked {docked}, "
                          f"mean time to dock {seconds(a['mean_time_to_dock'])} s")
         if self.resumed_after is not None:
             lines.append(f"resumed after iteration {self.resumed_after} from the checkpoint")
@@ -288,7 +293,7 @@ def _iteration_table(library_table: pd.DataFrame, models: list[dict[str, Any]], 
     for action in ACTION_COLUMNS:
         table[f"n_leaves_{action}"] = [int(m[action].tree_.n_leaves) for m in models]
     schema = TABLES["dagger_metrics"].schema
-    for name, kind in schema.items():
+    for name in schema:
         if name not in table.columns:
             table[name] = 0 if name in _ZERO_AT_START else math.nan
         elif name in _ZERO_AT_START:
