@@ -137,6 +137,22 @@ def test_same_seed_same_run(toy_run):
     pd.testing.assert_frame_equal(result.aggregate, again.aggregate)
 
 
+def test_a_run_resumed_after_an_iteration_is_the_same_run(toy_run):
+    initial, result = toy_run
+    states = []
+    dagger(initial, deadbeat_expert, depth_one_tree(), UnstablePlant(), TOY, on_iteration=states.append)
+    assert [s.iteration for s in states] == list(range(TOY.iterations + 1))
+    assert [len(s.records) for s in states] == [i + 1 for i in range(TOY.iterations + 1)]
+    resumed = dagger(initial, deadbeat_expert, depth_one_tree(), UnstablePlant(), TOY, resume=states[1])
+    timing = [c for c in result.table.columns if c.endswith("_seconds")]
+    pd.testing.assert_frame_equal(resumed.table.drop(columns=timing), result.table.drop(columns=timing))
+    pd.testing.assert_frame_equal(resumed.aggregate, result.aggregate)
+    assert resumed.kept_iteration == result.kept_iteration
+    with pytest.raises(ValueError, match="cannot resume"):
+        dagger(initial, deadbeat_expert, depth_one_tree(), UnstablePlant(), DaggerConfig(**{**TOY.__dict__, "iterations": 1}),
+               resume=states[3])
+
+
 # ---------------------------------------------------------------------------------------------
 # The mixture schedule
 

@@ -127,7 +127,7 @@ def summarize(outcomes: pd.DataFrame, configurations: list[Configuration], *, ag
     return pd.DataFrame(rows, columns=list(CLOSED_LOOP_COLUMNS)).astype({"passes": bool})
 
 
-JOINT_KINDS = ("ort", "dagger-ort", "dagger-lmt")
+JOINT_KINDS = ("ort", "ort-untildocked", "dagger-ort", "dagger-lmt")
 """Per-action kinds whose trees of one depth are also sailed driving all five actions."""
 
 

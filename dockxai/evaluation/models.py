@@ -116,7 +116,7 @@ class ModelLibrary:
                 have = ", ".join(map(str, numbers)) if numbers else "none"
                 wanted = f"at most {depth}" if spec.at_most else str(depth)
                 raise DockxaiError(f"no {kind.upper()} of {spec.index} {wanted} for {action} (fitted {spec.index}s: "
-                                   f"{have}); run `{self.data.model_made_by(kind, action)}`")
+                                   f"{have}); run `{self.data.model_made_by(kind, action, depth)}`")
             ref = next(r for r in self._refs(kind) if r.action == action and r.depth == depth)
         if (ref.path, action) not in self._models:
             estimator = self._load(ref)
@@ -144,7 +144,8 @@ class ModelLibrary:
                 try:
                     estimator = load_model(ref.path)
                 except ValueError as error:
-                    raise DockxaiError(f"{error}; refit it with `{self.data.model_made_by(ref.kind, ref.action)}`") from None
+                    command = self.data.model_made_by(ref.kind, ref.action, ref.depth)
+                    raise DockxaiError(f"{error}; refit it with `{command}`") from None
             names = getattr(estimator, "feature_names_in_", None)
             if names is not None and tuple(names) != STATE_COLUMNS:
                 raise DockxaiError(f"{ref.path} was trained on columns {', '.join(map(str, names))}, but the simulator "
