@@ -155,6 +155,12 @@ def test_bad_options_give_one_line_and_a_non_zero_exit(run_cli, tmp_path, argume
     assert not (tmp_path / "empty" / "metrics").exists()
 
 
+def test_a_dataset_without_test_episodes_is_one_line(run_cli, tmp_path):
+    write_episodes(tmp_path, episodes_table(splits=("train",) * 4 + ("validation",)))
+    code, _, err = run_cli("--data-dir", str(tmp_path), "dagger")
+    assert code != 0 and "no 'test' rows" in err and len(err.strip().splitlines()) == 1
+
+
 def test_the_stage_defaults_are_the_librarys():
     from dockxai.distillation import DaggerConfig
 

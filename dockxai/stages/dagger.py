@@ -42,6 +42,7 @@ import numpy as np
 import pandas as pd
 
 from dockxai import ACTION_COLUMNS
+from dockxai.dataset import split_arrays
 from dockxai.errors import DockxaiError
 from dockxai.layout import DAGGER_KINDS, DataDir
 from dockxai.progress import progress_bar
@@ -206,6 +207,8 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
     started = time.perf_counter()
     episodes_file = data.episodes
     initial = episodes_file.read()
+    for split in ("train", "test"):  # the trees fit on train; the offline scores are those of test
+        split_arrays(initial, split)
     agent = load_policy(config.agent)
     collected_by = episodes_file.provenance().get("parameters", {}).get("agent_sha256")
     if collected_by is not None and collected_by != agent.sha256:
@@ -226,11 +229,8 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
             checkpoint.save(state)
             view.finished(state)
 
-        try:
-            result = dagger(initial, agent.policy.act, _learner(config), environment, dagger_config, progress=view,
-                            resume=resume, on_iteration=finished)
-        except ValueError as error:  # the library's check of the initial dataset
-            raise DockxaiError(f"dagger: {error}; rerun `dockxai collect --force`") from None
+        result = dagger(initial, agent.policy.act, _learner(config), environment, dagger_config, progress=view,
+                        resume=resume, on_iteration=finished)
 
     table = _iteration_table(result.table, result.iteration_models, config)
     aggregate = _aggregate_table(result.aggregate, data.dagger_episodes(config.model, config.depth).spec.schema)
