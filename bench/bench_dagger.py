@@ -34,6 +34,7 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=defaults.iterations)
     parser.add_argument("--episodes", type=int, default=defaults.episodes)
     parser.add_argument("--seconds", type=int, default=defaults.seconds)
+    parser.add_argument("--validation-seconds", type=int, default=defaults.validation_seconds)
     parser.add_argument("--beta", type=float, default=defaults.beta)
     parser.add_argument("--validation-episodes", type=int, default=defaults.validation_episodes)
     parser.add_argument("--weighting", default=defaults.weighting, choices=dagger.WEIGHTINGS)
@@ -47,8 +48,8 @@ def main() -> None:
     if not data.episodes.exists():
         sys.exit(f"{data.episodes.path} not found; run `python -m dockxai --data-dir {args.data_dir} collect --episodes 500`")
     config = dagger.Config(model=args.model, depth=args.depth, iterations=args.iterations, episodes=args.episodes,
-                           seconds=args.seconds, beta=args.beta, validation_episodes=args.validation_episodes,
-                           weighting=args.weighting, restarts=args.restarts, jobs=args.jobs, seed=args.seed)
+                           seconds=args.seconds, validation_seconds=args.validation_seconds, beta=args.beta,
+                           validation_episodes=args.validation_episodes, weighting=args.weighting, restarts=args.restarts, jobs=args.jobs, seed=args.seed)
     load_before = os.getloadavg()
     started, cpu_started = time.perf_counter(), time.process_time()
     summary = dagger.run(config, data, quiet=args.quiet)
