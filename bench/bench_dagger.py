@@ -49,7 +49,8 @@ def main() -> None:
         sys.exit(f"{data.episodes.path} not found; run `python -m dockxai --data-dir {args.data_dir} collect --episodes 500`")
     config = dagger.Config(model=args.model, depth=args.depth, iterations=args.iterations, episodes=args.episodes,
                            seconds=args.seconds, validation_seconds=args.validation_seconds, beta=args.beta,
-                           validation_episodes=args.validation_episodes, weighting=args.weighting, restarts=args.restarts, jobs=args.jobs, seed=args.seed)
+                           validation_episodes=args.validation_episodes, weighting=args.weighting,
+                           restarts=args.restarts, jobs=args.jobs, seed=args.seed)
     load_before = os.getloadavg()
     started, cpu_started = time.perf_counter(), time.process_time()
     summary = dagger.run(config, data, quiet=args.quiet)
