@@ -7,13 +7,11 @@ Reading checks the columns and dtypes a stage needs, and names the file and the 
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import os
-import tempfile
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +21,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from dockxai import __version__
+from dockxai.atomic import atomic_path  # re-exported for the pipeline code
 from dockxai.errors import DockxaiError
 
 PROVENANCE_KEY = b"dockxai"
@@ -53,28 +52,6 @@ def provenance(
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "inputs": {str(Path(p).name): file_hash(p) for p in inputs},
     }
-
-
-@contextlib.contextmanager
-def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
-    """Yield a temporary path beside `path`; rename it onto `path` only if the block succeeds."""
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
-    os.close(handle)
-    temporary_path = Path(temporary)
-    os.chmod(temporary_path, 0o666 & ~_umask())  # mkstemp makes 0600; finished files get the usual mode
-    try:
-        yield temporary_path
-        os.replace(temporary_path, target)
-    finally:
-        temporary_path.unlink(missing_ok=True)
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def write_table(frame: pd.DataFrame, path: str | os.PathLike, record: Mapping[str, Any]) -> Path:

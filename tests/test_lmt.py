@@ -10,8 +10,8 @@ from sklearn.metrics import r2_score
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
 from dockxai.trees import LinearModelTreeRegressor, export_text
+from dockxai.trees.binning import bin_thresholds
 from dockxai.trees.gram import GramLayout, binned_statistics, ridge_penalty, ridge_squared_error
-from dockxai.trees.lmt import bin_thresholds
 from dockxai.trees.structure import LEAF
 
 GRID = np.linspace(-1.0, 1.0, 41)  # step 0.05: few enough distinct values that every one gets its own bin
@@ -69,7 +69,7 @@ def test_recovers_known_piecewise_linear_function_exactly():
     X_test, Y_test = piecewise_linear(seed=1)
     assert np.all(r2_score(Y_test, model.predict(X_test), multioutput="raw_values") > 0.9999)
     assert model.tree_.n_leaves == 3
-    raw = model.raw_tree_()
+    raw = model.raw_tree()
     internal = raw.feature != LEAF
     splits = sorted(zip(raw.feature[internal], raw.threshold[internal]))
     assert splits[0][0] == 0 and 0.3 < splits[0][1] < 0.35
@@ -180,8 +180,8 @@ def test_raw_tree_predicts_like_the_model_on_raw_inputs():
     Y = np.column_stack([np.tanh(X[:, 0] / 100) + X[:, 1] * 50, np.sin(X[:, 2])])
     model = LinearModelTreeRegressor(max_leaves=12, random_state=0).fit(X, Y)
     X_new = rng.normal(size=(500, 3)) * [100, 0.01, 3] + [50, 0, -2]
-    np.testing.assert_allclose(model.raw_tree_().predict(X_new), model.predict(X_new), rtol=1e-9, atol=1e-9)
-    np.testing.assert_array_equal(model.raw_tree_().apply(X), model.tree_.apply((X - model.input_mean_) / model.input_scale_))
+    np.testing.assert_allclose(model.raw_tree().predict(X_new), model.predict(X_new), rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(model.raw_tree().apply(X), model.tree_.apply((X - model.input_mean_) / model.input_scale_))
 
 
 def test_payload_round_trip_through_json_gives_identical_predictions():
@@ -244,14 +244,14 @@ def test_wrong_feature_count_at_predict_is_rejected():
 @pytest.mark.parametrize(
     ("parameters", "message"),
     [
-        ({"max_leaves": 0}, "max_leaves must be an integer >= 1"),
-        ({"min_samples_leaf": 0.5}, "min_samples_leaf must be an integer"),
-        ({"n_thresholds": 0}, "n_thresholds"),
-        ({"max_bins": 1}, "max_bins must be an integer in \\[2, 4096\\]"),
-        ({"max_depth": -1}, "max_depth"),
-        ({"ridge": 0.0}, "ridge must be a positive"),
-        ({"ridge": float("nan")}, "ridge must be a positive"),
-        ({"standardize": "yes"}, "standardize"),
+        ({"max_leaves": 0}, "'max_leaves' parameter of LinearModelTreeRegressor must be an int in the range \\[1, inf\\)"),
+        ({"min_samples_leaf": 0.5}, "'min_samples_leaf' parameter .* must be an int"),
+        ({"n_thresholds": 0}, "'n_thresholds' parameter .* must be an int in the range \\[1, inf\\) or None"),
+        ({"max_bins": 1}, "'max_bins' parameter .* must be an int in the range \\[2, 4096\\]"),
+        ({"max_depth": -1}, "'max_depth'"),
+        ({"ridge": 0.0}, "'ridge' parameter .* must be a float in the range \\(0.0, inf\\)"),
+        ({"ridge": float("nan")}, "'ridge' parameter .* Got nan instead"),
+        ({"standardize": "yes"}, "'standardize' parameter .* must be an instance of 'bool'"),
     ],
 )
 def test_bad_parameters_are_rejected_at_fit(parameters, message):

@@ -109,7 +109,7 @@ def test_known_depth_two_tree_is_recovered_and_needs_the_routing_signal():
     annealed = NNRTRegressor(**settings, routing_steps=400).fit(X, y, X_val, y_val)
     annealed_r2 = r2_score(y_test, annealed.predict(X_test))
     assert annealed_r2 >= 0.97
-    root_weights = annealed.raw_splits_()[0][0]
+    root_weights = annealed.raw_splits()[0][0]
     assert abs(root_weights @ tree[0][0]) >= 0.99
 
     hinge_only = NNRTRegressor(**settings, routing_steps=0, max_epochs=400).fit(X, y, X_val, y_val)
@@ -162,7 +162,7 @@ def test_vectorized_routing_and_prediction_match_a_per_sample_reference():
     assert len(np.unique(leaves)) >= 6
     np.testing.assert_array_equal(model.apply(X), leaves)
     np.testing.assert_allclose(model.predict(X), [value for _, value in expected], rtol=1e-12, atol=1e-12)
-    raw_weights, raw_offsets = model.raw_splits_()
+    raw_weights, raw_offsets = model.raw_splits()
     np.testing.assert_array_equal(leaves, [reference_walk(x, raw_weights, raw_offsets, 3)[0] for x in X])
 
 

@@ -53,7 +53,8 @@ def test_figures_and_the_dataset_import_nothing_from_the_pipeline():
 
 
 def test_the_tree_library_imports_nothing_from_the_data_side():
-    forbidden = ("dockxai.dataset", "dockxai.evaluation", "dockxai.layout", "dockxai.figures", *PIPELINE)
+    forbidden = ("dockxai.dataset", "dockxai.evaluation", "dockxai.layout", "dockxai.figures", "dockxai.storage",
+                 *PIPELINE)
     assert offending(sorted((PACKAGE / "trees").rglob("*.py")), forbidden) == {}
 
 

@@ -101,7 +101,7 @@ def test_missing_file_is_reported(tmp_path):
 
 
 def test_only_registered_models_can_be_saved(tmp_path):
-    with pytest.raises(ValueError, match="not a registered tree model"):
+    with pytest.raises(ValueError, match="not the estimator of a registered model kind"):
         save_model(object(), tmp_path / "x.json", provenance=PROVENANCE)
 
 
@@ -120,7 +120,7 @@ def test_export_text_of_a_small_tree():
 def test_export_text_of_a_model_is_in_raw_units(fitted):
     model, _ = fitted
     text = export_text(model, precision=6)
-    raw = model.raw_tree_()
+    raw = model.raw_tree()
     assert text.count("|--- leaf ") == raw.n_leaves
     for node in np.flatnonzero(raw.feature != LEAF):
         assert f"x{raw.feature[node]} <= {raw.threshold[node]:.6g}\n" in text
@@ -146,3 +146,68 @@ def test_graphviz_accepts_the_dot_source(fitted):
 def test_objects_without_tree_arrays_cannot_be_exported():
     with pytest.raises(ValueError, match="cannot export a dict"):
         export_text({})
+
+
+def signed_terms(text):
+    """[(sign * coefficient, factor text)] of `c0 + c1 * f1 - c2 * f2 ...` (a leading constant has factor "")."""
+    text = text.strip()
+    sign = 1.0
+    if text.startswith("-"):
+        sign, text = -1.0, text[1:]
+    terms = []
+    for index, part in enumerate(text.replace(" - ", " + -").split(" + ")):
+        negative = part.startswith("-")
+        number, _, factor = part.lstrip("-").partition(" * ")
+        value = float(number) * (-1.0 if negative else 1.0) * (sign if index == 0 else 1.0)
+        terms.append((value, factor))
+    return terms
+
+
+def evaluate_hyperplane_text(text, x, names):
+    """Prediction for raw row x read off export_text of an NNRT: walk the printed rules, apply the leaf formula."""
+    planes, taken, lines = {}, [], text.splitlines()[1:]
+    for number, line in enumerate(lines):
+        depth = line.count("|   ")
+        body = line.split("|--- ", 1)[1] if "|--- " in line else None
+        if body is not None and body.startswith("[h"):
+            node = int(body[2:body.index("]")])
+            rest = body[body.index("]") + 2:]
+            test = "<" if " < " in rest else ">="
+            form, _, bound = rest.rpartition(f" {test} ")
+            value = sum(c * x[names.index(f)] for c, f in signed_terms(form)) - float(bound)
+            planes[node] = value
+            del taken[depth:]
+            taken.append(value < 0 if test == "<" else value >= 0)
+        elif body is not None and body.startswith("leaf") and all(taken[:depth]):
+            formula = lines[number + 1].split(" = ", 1)[1]
+            total = 0.0
+            for coefficient, factor in signed_terms(formula):
+                product = 1.0
+                for hinge in filter(None, factor.split(" * ")):
+                    product *= abs(planes[int(hinge.strip("|h"))])
+                total += coefficient * product
+            return total
+    raise AssertionError("no leaf reached")
+
+
+def test_export_text_of_an_nnrt_reproduces_its_predictions():
+    from dockxai.trees import NNRTRegressor
+
+    from .test_nnrt import random_payload
+
+    payload = random_payload(depth=3, n_features=4, seed=2)
+    payload["feature_names_in"] = ["u", "v", "r", "psi"]
+    payload["output_names"] = ["f3"]
+    model = NNRTRegressor.from_payload(payload)
+    rng = np.random.default_rng(3)
+    X = np.asarray(payload["input_min"]) + rng.uniform(0, 1, size=(200, 4)) * np.asarray(payload["input_range"])
+    text = export_text(model, precision=17)
+    assert text.count("|--- leaf ") == 8 and text.count("|--- [h") == 14 and "f3 = " in text
+    expected = model.predict(X)
+    printed = [evaluate_hyperplane_text(text, x, ["u", "v", "r", "psi"]) for x in X]
+    np.testing.assert_allclose(printed, expected, rtol=1e-9, atol=1e-9)
+    assert len(np.unique(model.apply(X))) >= 5
+    short = export_text(model)
+    assert "[h0] " in short and " < " in short and " >= " in short and "|h0| * |h1|" in short
+    dot = export_graphviz(model)
+    assert dot.count("->") == 14 and dot.count("style=rounded") == 8

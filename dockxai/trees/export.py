@@ -2,13 +2,14 @@
 
 A model file is one JSON document:
 
-    {"format": "dockxai-model", "version": 1, "kind": "lmt" | "ort" | "nnrt",
-     "payload": <the estimator's to_payload()>, "provenance": <dockxai.storage.provenance record>,
+    {"format": "dockxai-model", "version": 1, "kind": <a kind of dockxai.trees.kinds, e.g. "lmt">,
+     "payload": <the estimator's to_payload()>, "provenance": <a JSON-able record of what made it>,
      "checksum": <SHA-256 hex of the canonical JSON of {"kind": ..., "payload": ...}>}
 
 Canonical JSON is sorted keys, no spaces, no NaN. Loading never executes code: it checks the
 format, version, kind and checksum, then hands the payload to the kind's `from_payload`, which
-validates it. Any estimator with `model_kind`, `to_payload` and `from_payload` can be saved.
+validates it. Any estimator whose class is registered in `dockxai.trees.kinds` (with
+`to_payload` and `from_payload`) can be saved.
 """
 
 from __future__ import annotations
@@ -16,34 +17,19 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from importlib import import_module
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from dockxai.storage import atomic_path
+from dockxai.atomic import atomic_path
+from dockxai.trees.kinds import MODEL_KINDS, model_class
 from dockxai.trees.structure import LEAF, TreeArrays
 
 FORMAT = "dockxai-model"
 VERSION = 1
 
-MODEL_KINDS: dict[str, tuple[str, str]] = {
-    "lmt": ("dockxai.trees.lmt", "LinearModelTreeRegressor"),
-    "ort": ("dockxai.trees.ort", "OptimalTreeRegressor"),
-    "nnrt": ("dockxai.trees.nnrt", "NNRTRegressor"),
-}
-"""Model kind -> (module, class name); the module is imported only when a file of that kind is loaded."""
-
 _DOCUMENT_KEYS = frozenset({"format", "version", "kind", "payload", "provenance", "checksum"})
-
-
-def model_class(kind: str) -> type:
-    """The estimator class registered for a model kind."""
-    if kind not in MODEL_KINDS:
-        raise ValueError(f"unknown model kind {kind!r}; known kinds: {', '.join(MODEL_KINDS)}")
-    module, name = MODEL_KINDS[kind]
-    return getattr(import_module(module), name)
 
 
 def checksum(kind: str, payload: dict[str, Any]) -> str:
@@ -52,11 +38,16 @@ def checksum(kind: str, payload: dict[str, Any]) -> str:
     return hashlib.sha256(canonical.encode()).hexdigest()
 
 
-def save_model(model: Any, path: str | os.PathLike, *, provenance: dict[str, Any]) -> Path:
-    """Write a fitted estimator to `path` as a dockxai model file, atomically; returns the path."""
-    kind = getattr(model, "model_kind", None)
+def save_model(model: Any, path: str | os.PathLike, *, provenance: dict[str, Any], kind: str | None = None) -> Path:
+    """Write a fitted estimator to `path` as a dockxai model file of `kind`, atomically; returns the path.
+
+    `kind` defaults to the estimator's `model_kind`; pass another registered kind of the same
+    class to record how the model was made (e.g. a DAgger-trained ORT).
+    """
+    kind = getattr(model, "model_kind", None) if kind is None else kind
     if kind not in MODEL_KINDS or type(model) is not model_class(kind):
-        raise ValueError(f"{type(model).__name__} is not a registered tree model; known kinds: {', '.join(MODEL_KINDS)}")
+        raise ValueError(f"{type(model).__name__} is not the estimator of a registered model kind "
+                         f"(kind {kind!r}); known kinds: {', '.join(MODEL_KINDS)}")
     payload = model.to_payload()
     document = {
         "format": FORMAT,
@@ -105,11 +96,15 @@ def export_text(
     *,
     precision: int = 4,
 ) -> str:
-    """The tree as indented rules (`|--- u <= 0.7`), each leaf followed by its linear models.
+    """The tree as indented rules (`|--- u <= 0.7`), each leaf followed by its model, in raw units.
 
-    A model is printed in raw input units (its `raw_tree_()`); numbers get `precision`
-    significant digits.
+    Axis-aligned trees (a TreeArrays, or a model with `raw_tree()`) print univariate tests and
+    linear leaves. Hyperplane trees (a model with `raw_splits()`, the NNRT) print each split as
+    `[h_l] a_l . x < b_l` and each leaf as its hinge-product formula in `|h_l| = |a_l . x - b_l|`.
+    Numbers get `precision` significant digits.
     """
+    if hasattr(model_or_tree, "raw_splits"):
+        return _hyperplane_text(model_or_tree, feature_names, output_names, precision)
     tree, features, outputs = _tree_and_names(model_or_tree, feature_names, output_names)
     lines = []
     stack = [(0, 0, "")]  # (node, depth, rule that leads to it)
@@ -138,7 +133,12 @@ def export_graphviz(
     *,
     precision: int = 4,
 ) -> str:
-    """Graphviz dot source of the tree: split tests on internal nodes, linear models on leaves."""
+    """Graphviz dot source of the tree: split tests on internal nodes, leaf models on leaves (raw units).
+
+    Hyperplane trees (NNRT) are drawn as in `export_text`.
+    """
+    if hasattr(model_or_tree, "raw_splits"):
+        return _hyperplane_graphviz(model_or_tree, feature_names, output_names, precision)
     tree, features, outputs = _tree_and_names(model_or_tree, feature_names, output_names)
     lines = ["digraph Tree {", 'node [shape=box, fontname="helvetica"];', 'edge [fontname="helvetica"];']
     for node in range(tree.n_nodes):
@@ -155,14 +155,88 @@ def export_graphviz(
     return "\n".join(lines) + "\n"
 
 
+def _hyperplane_text(model: Any, feature_names: list[str] | None, output_names: list[str] | None,
+                     precision: int) -> str:
+    """export_text of a fixed-depth hyperplane tree in heap order (children of l: 2l + 1, 2l + 2)."""
+    weights, offsets = model.raw_splits()
+    intercept, coef = model.raw_leaves()
+    depth = coef.shape[1]
+    features = _names(feature_names, getattr(model, "feature_names_in_", None), "x", weights.shape[1], "feature_names")
+    output = _names(output_names, getattr(model, "output_names_", None), "y", 1, "output_names")[0]
+    lines = ["# h_l = a_l . x - b_l at node l (raw units, |a_l| = 1); a row goes left where h_l < 0"]
+
+    def walk(node: int, level: int, path: list[int]) -> None:
+        indent = "|   " * level
+        if level == depth:
+            leaf = node - (2**depth - 1)
+            lines.append(f"{indent}|--- leaf {leaf}")
+            lines.append(f"{indent}|       {output} = {_hinge_formula(intercept[leaf], coef[leaf], path, precision)}")
+            return
+        plane = _linear_form(weights[node], features, precision)
+        bound = _number(offsets[node], precision)
+        for child, test in ((2 * node + 1, "<"), (2 * node + 2, ">=")):
+            lines.append(f"{indent}|--- [h{node}] {plane} {test} {bound}")
+            walk(child, level + 1, [*path, node])
+
+    walk(0, 0, [])
+    return "\n".join(lines) + "\n"
+
+
+def _hyperplane_graphviz(model: Any, feature_names: list[str] | None, output_names: list[str] | None,
+                         precision: int) -> str:
+    """export_graphviz of a fixed-depth hyperplane tree; node ids are heap ids."""
+    weights, offsets = model.raw_splits()
+    intercept, coef = model.raw_leaves()
+    depth = coef.shape[1]
+    features = _names(feature_names, getattr(model, "feature_names_in_", None), "x", weights.shape[1], "feature_names")
+    output = _names(output_names, getattr(model, "output_names_", None), "y", 1, "output_names")[0]
+    lines = ["digraph Tree {", 'node [shape=box, fontname="helvetica"];', 'edge [fontname="helvetica"];']
+    n_internal = 2**depth - 1
+    for node in range(n_internal):
+        test = f"[h{node}] {_linear_form(weights[node], features, precision)} < {_number(offsets[node], precision)}"
+        lines.append(f'{node} [label="{_escape(test)}"];')
+        lines.append(f'{node} -> {2 * node + 1} [label="yes"];')
+        lines.append(f'{node} -> {2 * node + 2} [label="no"];')
+    for leaf in range(2**depth):
+        node, path = leaf + n_internal, []
+        while node > 0:
+            node = (node - 1) // 2
+            path.insert(0, node)
+        label = f"leaf {leaf}\\n{output} = {_hinge_formula(intercept[leaf], coef[leaf], path, precision)}"
+        lines.append(f'{leaf + n_internal} [label="{_escape(label)}", style=rounded];')
+    lines.append("}")
+    return "\n".join(lines) + "\n"
+
+
+def _hinge_formula(intercept: float, coef: np.ndarray, path: list[int], precision: int) -> str:
+    """`0.1 + 0.5 * |h0| - 0.3 * |h0| * |h2|`: coef[i] weighs the hinge product down to path[i]."""
+    terms = [_number(intercept, precision)]
+    for i, weight in enumerate(coef):
+        if weight != 0.0:
+            hinges = " * ".join(f"|h{node}|" for node in path[: i + 1])
+            terms.append(f"{'-' if weight < 0 else '+'} {_number(abs(weight), precision)} * {hinges}")
+    return " ".join(terms)
+
+
+def _linear_form(weights: np.ndarray, features: list[str], precision: int) -> str:
+    """`0.7071 * u - 0.7071 * v` for the nonzero weights."""
+    terms = []
+    for weight, name in zip(weights, features):
+        if weight != 0.0:
+            magnitude = f"{_number(abs(weight), precision)} * {name}"
+            terms.append(("-" if weight < 0 else "") + magnitude if not terms else
+                         f"{'-' if weight < 0 else '+'} {magnitude}")
+    return " ".join(terms) if terms else "0"
+
+
 def _tree_and_names(
     model_or_tree: Any, feature_names: list[str] | None, output_names: list[str] | None
 ) -> tuple[TreeArrays, list[str], list[str]]:
     if isinstance(model_or_tree, TreeArrays):
         tree = model_or_tree
         known_features, known_outputs = None, None
-    elif hasattr(model_or_tree, "raw_tree_"):
-        tree = model_or_tree.raw_tree_()
+    elif hasattr(model_or_tree, "raw_tree"):
+        tree = model_or_tree.raw_tree()
         known_features = getattr(model_or_tree, "feature_names_in_", None)
         known_outputs = getattr(model_or_tree, "output_names_", None)
     else:
@@ -216,12 +290,16 @@ def payload_header(estimator: Any) -> dict[str, Any]:
     }
 
 
-def payload_estimator(cls: type, payload: Any, keys: tuple[str, ...]) -> Any:
-    """Check that `payload` has exactly `keys`, and build an unfitted `cls` from its "params"."""
+def payload_estimator(cls: type, payload: Any, keys: tuple[str, ...], added_params: tuple[str, ...] = ()) -> Any:
+    """Check that `payload` has exactly `keys`, and build an unfitted `cls` from its "params".
+
+    `added_params` may be missing from older files; they then take their defaults (a parameter
+    added later must default to what the older code did, or to a change the fit alone sees).
+    """
     payload_fields(payload, keys)
     params = payload["params"]
     expected = set(cls().get_params())
-    if not isinstance(params, dict) or set(params) != expected:
+    if not isinstance(params, dict) or not expected - set(added_params) <= set(params) <= expected:
         raise ValueError(f"payload params must be a dict with keys {sorted(expected)}")
     return cls(**params)
 

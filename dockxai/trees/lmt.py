@@ -14,18 +14,33 @@ batched solve instead of a refit.
 from __future__ import annotations
 
 import heapq
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from numbers import Integral, Real
 from typing import Any, ClassVar
 
 import numpy as np
-from sklearn.base import BaseEstimator, RegressorMixin
+from sklearn.base import BaseEstimator, RegressorMixin, _fit_context
 from sklearn.utils import Tags, check_random_state
+from sklearn.utils._param_validation import Interval
 from sklearn.utils.validation import check_is_fitted, validate_data
 
-from dockxai.trees.export import payload_count, payload_estimator, payload_floats, payload_header, payload_names
-from dockxai.trees.gram import GramLayout, binned_statistics, ridge_coefficients, ridge_penalty, ridge_squared_error
+from dockxai.trees.binning import bin_index, feature_thresholds
+from dockxai.trees.export import (
+    payload_count,
+    payload_estimator,
+    payload_floats,
+    payload_header,
+    payload_names,
+)
+from dockxai.trees.gram import (
+    GramLayout,
+    binned_statistics,
+    ridge_coefficients,
+    ridge_penalty,
+    ridge_squared_error,
+)
 from dockxai.trees.structure import LEAF, TreeArrays, unstandardize_inputs
 
 _NUMERICAL_FLOOR = 1e-10
@@ -59,12 +74,23 @@ class LinearModelTreeRegressor(RegressorMixin, BaseEstimator):
         just outside it: on the docking data 1e-6 gave test R^2 0.52-0.89, 1e-2 gave 0.99.
     standardize : bool, default=True
         Fit on z-normalized inputs (the mean and scale are part of the model); `tree_` is then in
-        z units and `raw_tree_()` in the inputs' own units.
+        z units and `raw_tree()` in the inputs' own units.
     random_state : int, RandomState instance or None, default=None
         Seeds the random threshold subsets.
     """
 
     model_kind: ClassVar[str] = "lmt"
+
+    _parameter_constraints: ClassVar[dict[str, list[Any]]] = {
+        "max_leaves": [Interval(Integral, 1, None, closed="left")],
+        "min_samples_leaf": [Interval(Integral, 1, None, closed="left")],
+        "n_thresholds": [Interval(Integral, 1, None, closed="left"), None],
+        "max_bins": [Interval(Integral, 2, 4096, closed="both")],
+        "max_depth": [Interval(Integral, 0, None, closed="left"), None],
+        "ridge": [Interval(Real, 0, None, closed="neither")],
+        "standardize": ["boolean"],
+        "random_state": ["random_state"],
+    }
 
     def __init__(
         self,
@@ -92,12 +118,12 @@ class LinearModelTreeRegressor(RegressorMixin, BaseEstimator):
         tags.target_tags.multi_output = True
         return tags
 
+    @_fit_context(prefer_skip_nested_validation=True)
     def fit(self, X: Any, y: Any, *, progress: Callable[[int], None] | None = None) -> LinearModelTreeRegressor:
         """Grow the tree on X (n, n_features) and y (n,) or (n, n_outputs).
 
         `progress`, if given, is called with the number of leaves after every split.
         """
-        self._validate_parameters()
         output_names = [str(name) for name in y.columns] if hasattr(y, "columns") else None
         X, y = validate_data(self, X, y, multi_output=True, y_numeric=True, dtype=np.float64, ensure_min_samples=2)
         Y = y.reshape(y.shape[0], -1).astype(np.float64)
@@ -105,7 +131,7 @@ class LinearModelTreeRegressor(RegressorMixin, BaseEstimator):
         self.output_names_ = output_names
         self.input_mean_, self.input_scale_ = _scaler(X, self.standardize)
         Z = (X - self.input_mean_) / self.input_scale_
-        thresholds = [bin_thresholds(Z[:, feature], self.max_bins) for feature in range(Z.shape[1])]
+        thresholds = feature_thresholds(Z, self.max_bins)
         variance = Z.var(axis=0)
         grower = _BestFirstGrower(
             Z,
@@ -127,10 +153,15 @@ class LinearModelTreeRegressor(RegressorMixin, BaseEstimator):
         prediction = self.tree_.predict((X - self.input_mean_) / self.input_scale_)
         return prediction[:, 0] if self.n_outputs_ == 1 else prediction
 
-    def raw_tree_(self) -> TreeArrays:
+    def raw_tree(self) -> TreeArrays:
         """The fitted tree with thresholds and leaf models in the raw input units."""
         check_is_fitted(self)
         return unstandardize_inputs(self.tree_, self.input_mean_, self.input_scale_)
+
+    def raw_tree_(self) -> TreeArrays:
+        """Deprecated alias of `raw_tree()`."""
+        warnings.warn("raw_tree_() is deprecated; call raw_tree()", DeprecationWarning, stacklevel=2)
+        return self.raw_tree()
 
     def to_payload(self) -> dict[str, Any]:
         """Everything needed to predict, as plain JSON-able values (see `dockxai.trees.export`)."""
@@ -148,7 +179,7 @@ class LinearModelTreeRegressor(RegressorMixin, BaseEstimator):
     def from_payload(cls, payload: dict[str, Any]) -> LinearModelTreeRegressor:
         """A fitted model from `to_payload` output; raises ValueError if anything is malformed."""
         model = payload_estimator(cls, payload, _PAYLOAD_KEYS)
-        model._validate_parameters()
+        model._validate_params()
         n_features = payload_count(payload, "n_features_in")
         n_outputs = payload_count(payload, "n_outputs")
         feature_names = payload_names(payload, "feature_names_in", n_features)
@@ -168,35 +199,6 @@ class LinearModelTreeRegressor(RegressorMixin, BaseEstimator):
         model.input_scale_ = scale
         model.tree_ = tree
         return model
-
-    def _validate_parameters(self) -> None:
-        _check_integer("max_leaves", self.max_leaves, 1)
-        _check_integer("min_samples_leaf", self.min_samples_leaf, 1)
-        _check_integer("max_bins", self.max_bins, 2, 4096)
-        if self.n_thresholds is not None:
-            _check_integer("n_thresholds", self.n_thresholds, 1)
-        if self.max_depth is not None:
-            _check_integer("max_depth", self.max_depth, 0)
-        if not isinstance(self.ridge, Real) or isinstance(self.ridge, bool) or not 0 < self.ridge < np.inf:
-            raise ValueError(f"ridge must be a positive finite number, got {self.ridge!r}")
-        if not isinstance(self.standardize, (bool, np.bool_)):
-            raise ValueError(f"standardize must be True or False, got {self.standardize!r}")
-
-
-def bin_thresholds(values: np.ndarray, max_bins: int) -> np.ndarray:
-    """Sorted thresholds cutting `values` into at most `max_bins` quantile bins.
-
-    Each threshold lies midway between two neighbouring distinct values, so no training value
-    sits on a threshold (and mapping thresholds to other units cannot move a sample across one).
-    """
-    distinct = np.unique(values)
-    if distinct.size > max_bins:
-        quantiles = np.quantile(values, np.linspace(0, 1, max_bins + 1)[1:-1], method="lower")
-        lower = np.unique(quantiles[quantiles < distinct[-1]])
-    else:
-        lower = distinct[:-1]
-    upper = distinct[np.searchsorted(distinct, lower, side="right")]
-    return (lower + upper) / 2
 
 
 @dataclass(frozen=True)
@@ -225,7 +227,7 @@ class _BestFirstGrower:
     def __init__(self, Z, Y, thresholds, *, min_samples_leaf, n_thresholds, max_depth, slope_penalty, rng):
         self.Z, self.Y, self.thresholds = Z, Y, thresholds
         self.n_bins = max(len(cuts) for cuts in thresholds) + 1
-        self.bins = np.column_stack([np.searchsorted(cuts, Z[:, f]) for f, cuts in enumerate(thresholds)])
+        self.bins = bin_index(Z, thresholds)
         self.layout = GramLayout(Z.shape[1], Y.shape[1])
         self.min_samples_leaf = min_samples_leaf
         self.n_thresholds = n_thresholds
@@ -344,9 +346,3 @@ def _scaler(X: np.ndarray, standardize: bool) -> tuple[np.ndarray, np.ndarray]:
         return np.zeros(X.shape[1]), np.ones(X.shape[1])
     scale = X.std(axis=0)
     return X.mean(axis=0), np.where(scale > 0, scale, 1.0)
-
-
-def _check_integer(name: str, value: Any, low: int, high: float = np.inf) -> None:
-    if not isinstance(value, Integral) or isinstance(value, bool) or not low <= value <= high:
-        bounds = f">= {low}" if high == np.inf else f"in [{low}, {high}]"
-        raise ValueError(f"{name} must be an integer {bounds}, got {value!r}")

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
 from numbers import Integral, Real
@@ -43,8 +44,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 import torch
-from sklearn.base import BaseEstimator, RegressorMixin
+from sklearn.base import BaseEstimator, RegressorMixin, _fit_context
 from sklearn.utils import check_random_state
+from sklearn.utils._param_validation import Interval
 from sklearn.utils.validation import check_is_fitted, column_or_1d, validate_data
 
 from dockxai.trees.export import payload_count, payload_estimator, payload_floats, payload_header, payload_names
@@ -134,6 +136,21 @@ class NNRTRegressor(RegressorMixin, BaseEstimator):
 
     model_kind: ClassVar[str] = "nnrt"
 
+    _parameter_constraints: ClassVar[dict[str, list[Any]]] = {
+        "max_depth": [Interval(Integral, 1, MAX_DEPTH, closed="both")],
+        "regression_lambda": [Interval(Real, 0, None, closed="left")],
+        "n_inits": [Interval(Integral, 1, None, closed="left")],
+        "learning_rate": [Interval(Real, 0, None, closed="neither")],
+        "batch_size": [Interval(Integral, 2, None, closed="left")],
+        "routing_steps": [Interval(Integral, 0, None, closed="left")],
+        "max_epochs": [Interval(Integral, 0, None, closed="left")],
+        "n_iter_no_change": [Interval(Integral, 1, None, closed="left")],
+        "tol": [Interval(Real, 0, None, closed="left")],
+        "validation_fraction": [Interval(Real, 0, 1, closed="right")],
+        "n_threads": [Interval(Integral, 1, None, closed="left")],
+        "random_state": ["random_state"],
+    }
+
     def __init__(
         self,
         *,
@@ -163,12 +180,12 @@ class NNRTRegressor(RegressorMixin, BaseEstimator):
         self.n_threads = n_threads
         self.random_state = random_state
 
+    @_fit_context(prefer_skip_nested_validation=True)
     def fit(self, X: Any, y: Any, X_val: Any = None, y_val: Any = None) -> NNRTRegressor:
         """Fit on raw-unit X (n, n_features) and y (n,); X_val, y_val drive early stopping.
 
         Without validation data, a `validation_fraction` of the rows is held out for it.
         """
-        self._check_parameters()
         output_name = getattr(y, "name", None)
         X, y = validate_data(self, X, y, y_numeric=True, dtype=np.float64, ensure_min_samples=2)
         y = y.astype(np.float64)
@@ -218,17 +235,41 @@ class NNRTRegressor(RegressorMixin, BaseEstimator):
         return _hard_design(torch.from_numpy(self._scaled(X)), torch.from_numpy(self.split_weights_),
                             torch.from_numpy(self.split_offsets_), self.max_depth)
 
-    def raw_splits_(self) -> tuple[np.ndarray, np.ndarray]:
+    def raw_splits(self) -> tuple[np.ndarray, np.ndarray]:
         """(weights (2^D - 1, n_features), offsets (2^D - 1,)) of the hyperplanes in raw input units.
 
-        A raw row x goes left at node l when `weights[l] . x < offsets[l]`; each row of weights has
-        unit length (the same hyperplane as in scaled units, rescaled).
+        A raw row x goes left at node l (heap order) when `weights[l] . x < offsets[l]`; each row
+        of weights has unit length (the same hyperplane as in scaled units, rescaled).
         """
+        weights, offsets, norm = self._raw_hyperplanes()
+        return weights / norm[:, None], offsets / norm
+
+    def raw_splits_(self) -> tuple[np.ndarray, np.ndarray]:
+        """Deprecated alias of `raw_splits()`."""
+        warnings.warn("raw_splits_() is deprecated; call raw_splits()", DeprecationWarning, stacklevel=2)
+        return self.raw_splits()
+
+    def raw_leaves(self) -> tuple[np.ndarray, np.ndarray]:
+        """(intercept (2^D,), coef (2^D, D)) of the leaf models on the raw hyperplanes of `raw_splits()`.
+
+        With h_l = weights[l] . x - offsets[l] (raw units), leaf p on the path l_1 (root) .. l_D
+        predicts `intercept[p] + sum_i coef[p, i-1] * |h_{l_1}| * ... * |h_{l_i}|`: the model's own
+        leaf coefficients, rescaled by the lengths that make the raw hyperplanes unit vectors.
+        """
+        _, _, norm = self._raw_hyperplanes()
+        depth = self.max_depth
+        scale = np.ones((2**depth, depth))
+        for leaf in range(2**depth):
+            path = _leaf_path(leaf, depth)
+            scale[leaf] = np.cumprod(norm[path])
+        return self.leaf_intercept_.copy(), self.leaf_coef_ * scale
+
+    def _raw_hyperplanes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(w, c, |w|): the scaled-unit hyperplane a . z < b as w . x < c on raw x."""
         check_is_fitted(self)
         weights = self.split_weights_ / self.input_range_
         offsets = self.split_offsets_ + weights @ self.input_min_
-        norm = np.linalg.norm(weights, axis=1)
-        return weights / norm[:, None], offsets / norm
+        return weights, offsets, np.linalg.norm(weights, axis=1)
 
     def to_payload(self) -> dict[str, Any]:
         """Everything needed to predict, as plain JSON-able values (see `dockxai.trees.export`)."""
@@ -252,7 +293,7 @@ class NNRTRegressor(RegressorMixin, BaseEstimator):
     def from_payload(cls, payload: dict[str, Any]) -> NNRTRegressor:
         """A fitted model from `to_payload` output; raises ValueError if anything is malformed."""
         model = payload_estimator(cls, payload, _PAYLOAD_KEYS)
-        model._check_parameters()
+        model._validate_params()
         n_features = payload_count(payload, "n_features_in")
         if payload_count(payload, "n_outputs") != 1:
             raise ValueError("payload field 'n_outputs' must be 1: an NNRT predicts one output")
@@ -377,19 +418,6 @@ class NNRTRegressor(RegressorMixin, BaseEstimator):
     def _scaled(self, X: np.ndarray) -> np.ndarray:
         return (X - self.input_min_) / self.input_range_
 
-    def _check_parameters(self) -> None:
-        _check_integer("max_depth", self.max_depth, 1, MAX_DEPTH)
-        _check_integer("n_inits", self.n_inits, 1)
-        _check_integer("batch_size", self.batch_size, 2)
-        _check_integer("routing_steps", self.routing_steps, 0)
-        _check_integer("max_epochs", self.max_epochs, 0)
-        _check_integer("n_iter_no_change", self.n_iter_no_change, 1)
-        _check_integer("n_threads", self.n_threads, 1)
-        _check_real("regression_lambda", self.regression_lambda, low=0.0)
-        _check_real("learning_rate", self.learning_rate, low=0.0, low_open=True)
-        _check_real("tol", self.tol, low=0.0)
-        _check_real("validation_fraction", self.validation_fraction, low=0.0, high=1.0, low_open=True)
-
 
 @dataclass(frozen=True)
 class _Data:
@@ -410,6 +438,16 @@ class _Data:
 # -- the model's arithmetic, on tensors with optional leading batch (restart) dimensions ---------
 # Internal nodes are in heap order; level d holds nodes 2^d - 1 .. 2^(d+1) - 2, and the leaves
 # of a tree of depth D are numbered 0 .. 2^D - 1 from left to right. Rows are the last axis.
+
+
+def _leaf_path(leaf: int, depth: int) -> np.ndarray:
+    """(D,) heap ids of the internal nodes from the root down to leaf `leaf` (0 .. 2^D - 1, left to right)."""
+    node = leaf + 2**depth - 1
+    path = []
+    while node > 0:
+        node = (node - 1) // 2
+        path.append(node)
+    return np.array(path[::-1], dtype=np.int64)
 
 
 def _step_size(learning_rate: float, temperature: float) -> float:
@@ -588,17 +626,3 @@ def _torch_threads(count: int) -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(previous)
-
-
-def _check_integer(name: str, value: Any, low: int, high: float = math.inf) -> None:
-    if not isinstance(value, Integral) or isinstance(value, bool) or not low <= value <= high:
-        bounds = f">= {low}" if high == math.inf else f"in [{low}, {high}]"
-        raise ValueError(f"{name} must be an integer {bounds}, got {value!r}")
-
-
-def _check_real(name: str, value: Any, *, low: float, high: float = math.inf, low_open: bool = False) -> None:
-    valid = isinstance(value, Real) and not isinstance(value, bool) and math.isfinite(value)
-    if not valid or value < low or (low_open and value == low) or value > high:
-        bound = f"> {low}" if low_open else f">= {low}"
-        raise ValueError(f"{name} must be a finite number {bound}" + (f" and <= {high}" if high < math.inf else "")
-                         + f", got {value!r}")

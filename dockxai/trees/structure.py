@@ -15,8 +15,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse
 
-LEAF = -1
-"""Marks a leaf in `children_left`, `children_right` and `feature`."""
+from dockxai.trees.routing import LEAF, apply_rows, predict_rows  # LEAF (-1) marks a leaf
 
 SCHEMA_VERSION = 1
 """Version of the `to_dict` layout; `from_dict` rejects any other."""
@@ -69,32 +68,15 @@ class TreeArrays:
         return int(self.node_depth().max())
 
     def apply(self, X: np.ndarray) -> np.ndarray:
-        """(n,) int64 id of the leaf each row of X (n, n_features) falls in."""
+        """(n,) int64 id of the leaf each row of X (n, n_features) falls in (one compiled pass)."""
         X = self._check_input(X)
-        node = np.zeros(X.shape[0], dtype=np.int64)
-        active = np.flatnonzero(self.children_left[node] != LEAF)
-        while active.size:
-            at = node[active]
-            goes_left = X[active, self.feature[at]] <= self.threshold[at]
-            node[active] = np.where(goes_left, self.children_left[at], self.children_right[at])
-            active = active[self.children_left[node[active]] != LEAF]
-        return node
+        return apply_rows(X, self.children_left, self.children_right, self.feature, self.threshold)
 
     def predict(self, X: np.ndarray) -> np.ndarray:
-        """(n, n_outputs) leaf linear model evaluated at each row of X (n, n_features)."""
+        """(n, n_outputs) leaf linear model evaluated at each row of X (n, n_features), in one compiled pass."""
         X = self._check_input(X)
-        leaves = self.apply(X)
-        prediction = np.empty((X.shape[0], self.n_outputs), dtype=np.float64)
-        if X.shape[0] == 0:
-            return prediction
-        # One matrix product per leaf over the rows it holds, grouped by a sort.
-        order = np.argsort(leaves, kind="stable")
-        sorted_leaves = leaves[order]
-        starts = np.flatnonzero(np.r_[True, sorted_leaves[1:] != sorted_leaves[:-1]])
-        for rows in np.split(order, starts[1:]):
-            leaf = leaves[rows[0]]
-            prediction[rows] = X[rows] @ self.coef[leaf].T + self.intercept[leaf]
-        return prediction
+        return predict_rows(X, self.children_left, self.children_right, self.feature, self.threshold,
+                            self.intercept, self.coef)
 
     def leaf_coefficients(self, X: np.ndarray) -> np.ndarray:
         """(n, n_outputs, n_features) coefficients of the leaf each row of X falls in."""
@@ -178,7 +160,7 @@ class TreeArrays:
         return tree
 
     def _check_input(self, X: np.ndarray) -> np.ndarray:
-        X = np.asarray(X, dtype=np.float64)
+        X = np.ascontiguousarray(X, dtype=np.float64)
         if X.ndim != 2 or X.shape[1] != self.n_features:
             raise ValueError(f"X has shape {X.shape}, expected (n_samples, {self.n_features}); "
                              "pass one column per feature the tree was fitted on")
