@@ -146,6 +146,30 @@ def depth_curves(best, closed: dict, action: str, thesis_r2, thesis_collisions, 
     return save_figure(figure, path)
 
 
+def dagger_curves(metrics, agent, title: str, path: Path) -> Path:
+    """Closed-loop collision and docked rates (%, with 95 % Wilson bands) of the five trees on the
+    validation starts against DAgger iteration; the agent's rates on the same starts as lines."""
+    figure, (left, right) = plt.subplots(1, 2, figsize=(10, 3.6))
+    iterations = metrics["iteration"].to_numpy()
+    for ax, what, label in ((left, "collision", "collisions"), (right, "docked", "docked")):
+        ax.fill_between(iterations, 100 * metrics[f"{what}_low"], 100 * metrics[f"{what}_high"], alpha=0.25,
+                        label="95 % interval")
+        ax.plot(iterations, 100 * metrics[f"{what}_rate"], marker="o", label="five trees")
+        kept = metrics["kept"].to_numpy(dtype=bool)
+        ax.plot(iterations[kept], 100 * metrics.loc[kept, f"{what}_rate"], marker="*", markersize=14,
+                linestyle="none", color="black", label="kept")
+        if agent is not None:
+            ax.axhline(100 * agent[f"{what}_rate"], color="green", linewidth=1, label="agent")
+        ax.set_xlabel("DAgger iteration (0: plain imitation)")
+        ax.set_ylabel(f"{label} on the validation starts (%)")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.grid(alpha=0.3)
+    left.legend(fontsize=8)
+    figure.suptitle(title)
+    figure.tight_layout()
+    return save_figure(figure, path)
+
+
 def tree_drawing(tree, feature_names: list[str], path: Path, output: int = 0) -> Path:
     """Boxes and arrows of a (shallow) tree: splits at inner nodes, linear models at the leaves."""
     depth = tree.node_depth()

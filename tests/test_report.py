@@ -15,6 +15,7 @@ SECTIONS = (
     "The depth-1 ORT for f3 (thesis Figure 4.12, Table 4.3)",
     "ORTs chosen to replace the whole agent (thesis Table 4.9)",
     "Summary (thesis Table 4.10)",
+    "Trees that learn on their own states (DAgger)",
     "Near-optimal Nonlinear Regression Trees (thesis §4.4, Figure 4.22)",
     "Scenarios from the thesis' Table 4.1 pose (Figures 4.1–4.21)",
     "How this was made",
@@ -33,7 +34,7 @@ class _Images(HTMLParser):
 
 @pytest.fixture(scope="module")
 def tiny_study(tmp_path_factory):
-    """collect -> fit-lmt -> fit-ort (all actions) -> fit-nnrt (f3) -> evaluate -> report, all small."""
+    """collect -> fit-lmt -> fit-ort (all actions) -> fit-nnrt (f3) -> dagger -> evaluate -> report, all small."""
     from dockxai.cli import main
 
     data = tmp_path_factory.mktemp("study")
@@ -49,6 +50,8 @@ def tiny_study(tmp_path_factory):
     run("fit-ort", "--action", "all", "--max-depth", "2", "--lambdas", "1e-4", "--restarts", "1")
     run("fit-nnrt", "--action", "f3", "--max-depth", "1", "--lambdas", "1e-6", "--inits", "2", "--routing-steps", "20",
         "--max-epochs", "3")
+    run("dagger", "--model", "ort", "--depth", "1", "--iterations", "1", "--episodes", "4", "--seconds", "100",
+        "--validation-episodes", "4", "--validation-seconds", "100", "--jobs", "1")
     run("evaluate", "--episodes", "4", "--seconds", "150", "--validation-episodes", "4")
     run("report")
     return data
@@ -61,11 +64,13 @@ def test_every_section_table_and_figure_is_there(tiny_study):
     assert "Missing" not in markdown  # every input exists in a full run
     for caption in ("Samples per split", "The PPO agent over the evaluation starts", "LMT on the test split",
                     "Best ORT per depth for f3", "Best ORT per depth for a2", "Leaf coefficients of the depth-1 ORT",
-                    "Chosen depth per action", "Pooled test metrics", "Best NNRT per depth for f3", "Provenance"):
+                    "Chosen depth per action", "Pooled test metrics", "Best NNRT per depth for f3", "Provenance",
+                    "Each iteration's five trees on 4 validation starts", "plain imitation beside DAgger"):
         assert caption in markdown, caption
     figures = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", markdown)
     for name in ("start_points.png", "ort_fit_time.png", "ort_f3_depth1.png", "nnrt_f3_loss.png",
-                 "scenario_agent_trajectory.png", "scenario_ort_all_chosen_importance.png"):
+                 "scenario_agent_trajectory.png", "scenario_ort_all_chosen_importance.png", "dagger_ort_1.png",
+                 "dagger-ort_f3_1.png"):
         assert name in figures, name
 
 

@@ -185,10 +185,11 @@ class ModelController:
 
 
 def _predictor(model: Any) -> Callable[[np.ndarray], np.ndarray]:
-    raw_tree = getattr(model, "raw_tree", None)
-    if callable(raw_tree):
-        tree = raw_tree()
-        return lambda X: np.asarray(tree.predict(X), dtype=float)
+    for name in ("raw_tree", "raw_tree_"):  # `raw_tree_` is the name of earlier releases
+        raw_tree = getattr(model, name, None)
+        if callable(raw_tree):
+            tree = raw_tree()
+            return lambda X: np.asarray(tree.predict(X), dtype=float)
     names = getattr(model, "feature_names_in_", None)
     if names is not None:
         columns = list(names)

@@ -213,5 +213,8 @@ class GroupedController:
 
 def raw_tree(estimator: object):
     """The estimator's tree in raw input units (`TreeArrays`), or None for a model without one."""
-    method = getattr(estimator, "raw_tree", None)
-    return method() if callable(method) else None
+    for name in ("raw_tree", "raw_tree_"):  # `raw_tree_` is the name of earlier releases
+        method = getattr(estimator, name, None)
+        if callable(method):
+            return method()
+    return None

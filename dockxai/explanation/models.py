@@ -66,11 +66,15 @@ class ExplainableModel(Protocol):
 
 
 def raw_tree(estimator: Any) -> TreeArrays:
-    """The estimator's tree in raw input units (its `raw_tree()`)."""
-    method = getattr(estimator, "raw_tree", None)
-    tree = method() if callable(method) else None
-    if isinstance(tree, TreeArrays):
-        return tree
+    """The estimator's tree in raw input units: `raw_tree()`, else the older `raw_tree_`
+    (a method or an attribute)."""
+    for name in ("raw_tree", "raw_tree_"):
+        found = getattr(estimator, name, None)
+        if found is None:
+            continue
+        tree = found() if callable(found) else found
+        if isinstance(tree, TreeArrays):
+            return tree
     raise TypeError(f"{type(estimator).__name__} has no raw_tree() giving TreeArrays; "
                     "it is not a tree with univariate splits")
 

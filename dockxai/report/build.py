@@ -220,6 +220,79 @@ def chosen_section(document: Document, data: DataDir) -> None:
                                   "the accepted ones shown)", digits=0))
 
 
+def _dagger_runs(data: DataDir) -> list[tuple[str, int]]:
+    """(model, depth) of every `dagger` run whose table is in the data directory."""
+    from dockxai.layout import DAGGER_KINDS
+
+    return [(model, depth) for model in DAGGER_KINDS for depth in range(1, 11)
+            if data.dagger_metrics(model, depth).exists()]
+
+
+def dagger_section(document: Document, data: DataDir) -> None:
+    document.add(Heading("Trees that learn on their own states (DAgger)"))
+    runs = _dagger_runs(data)
+    if not runs:
+        document.add(Missing("a DAgger run", "dockxai dagger --model ort --depth 3"))
+        return
+    document.add(Paragraph(
+        "Plain imitation fits the trees on the states the agent visits; a small tree drifts into states the agent "
+        "never visits, where it has no data. DAgger sails the trees (mixed with the agent, whose share beta^i falls "
+        "with the iteration i), labels every state they visit with the agent's action, adds those rows and refits. "
+        "Each iteration's five trees are sailed on fixed validation starts; the kept iteration (fewest collisions, "
+        "then most docked) is the `dagger-<model>` model that the closed-loop tables below compare on the "
+        "evaluation starts."))
+    closed = _closed_loop(data)
+    for model, depth in runs:
+        table = data.dagger_metrics(model, depth)
+        metrics, record = table.read(), table.provenance()
+        agent = record.get("agent_validation")
+        shown = pd.DataFrame({
+            "iteration": metrics["iteration"], "agent share": metrics["expert_probability"].map(lambda v: f"{v:.3f}"),
+            "rows": metrics["rows"], "collisions [95 % CI]": [_rate(row, "collision") for _, row in metrics.iterrows()],
+            "docked [95 % CI]": [_rate(row, "docked") for _, row in metrics.iterrows()],
+            "mean time to dock (s)": metrics["mean_time_to_dock"].round(0),
+            "fit (s)": metrics["fit_seconds"].round(1), "kept": metrics["kept"].map({True: "yes", False: ""})})
+        episodes = int(metrics["episodes"].iloc[0])
+        agent_text = ("" if not agent else f" The agent on the same starts: collisions {_rate(agent, 'collision')}, "
+                                           f"docked {_rate(agent, 'docked')}.")
+        document.add(Heading(f"dagger --model {model} --depth {depth}", level=3),
+                     Table(shown, f"Each iteration's five trees on {episodes} validation starts.{agent_text}", digits=0),
+                     Figure(figures.dagger_curves(metrics, agent, f"DAgger, {model.upper()} of depth {depth}",
+                                                  data.report_figure(f"dagger_{model}_{depth}")).name,
+                            f"Closed-loop rates against DAgger iteration ({model}, depth {depth}; validation starts)"))
+    depths = sorted({d for _, d in runs} | {int(n.split(":")[2]) for n in closed
+                                             if n.startswith(("ort:all:", "ort-untildocked:all:"))
+                                             and n.split(":")[2].isdigit()})
+    arms = [("ort", "plain imitation"), ("ort-untildocked", "plain imitation, episodes cut once docked (§5.1)"),
+            ("dagger-ort", "DAgger ORT"), ("dagger-lmt", "DAgger LMT")]
+    rows = [{"depth": "–", "controller": "PPO agent", **_closed_loop_columns(closed.get("agent"))}] if closed else []
+    for depth in depths:
+        for kind, name in arms:
+            row = closed.get(f"{kind}:all:{depth}")
+            if row is not None:
+                rows.append({"depth": depth, "controller": name, **_closed_loop_columns(row)})
+    if len(rows) > 1:
+        document.add(Paragraph(CLOSED_LOOP_NOTE),
+                     Table(pd.DataFrame(rows), "Five trees of one depth driving every action, on the evaluation "
+                                               "starts: plain imitation beside DAgger", digits=0))
+    else:
+        document.add(Missing("the closed loop of the DAgger trees on the evaluation starts", "dockxai evaluate"))
+    from dockxai.evaluation.models import raw_tree
+    from dockxai.trees.export import load_model
+
+    for model, depth in runs:
+        kind = f"dagger-{model}"
+        if depth > 3:
+            continue
+        for action in ACTION_COLUMNS:
+            path = data.model(kind, action, depth)
+            if not path.exists():
+                continue
+            tree = raw_tree(load_model(path))
+            drawing = figures.tree_drawing(tree, list(STATE_COLUMNS), data.report_figure(f"{kind}_{action}_{depth}"))
+            document.add(Figure(drawing.name, f"The {kind} tree of depth {depth} for {action} (raw units)"))
+
+
 def summary_section(document: Document, data: DataDir) -> None:
     document.add(Heading("Summary (thesis Table 4.10)"))
     offline, closed = data.offline.read_if_present(), _closed_loop(data)
@@ -331,6 +404,7 @@ def build_document(data: DataDir) -> Document:
     depth_one_tree_section(document, data)
     chosen_section(document, data)
     summary_section(document, data)
+    dagger_section(document, data)
     nnrt_section(document, data)
     scenario_sections(document, data)
     provenance_section(document, data)
