@@ -101,7 +101,7 @@ class ModelKind:
     highest validation R^2."""
     evaluated: bool = True
     """`DataDir.find_models()` lists its files, so `evaluate` judges them; False: found only when
-    asked for by kind (`sr`, until `evaluate` judges formulas)."""
+    asked for by kind (`DataDir.find_models((kind,))`, `simulate --replace`)."""
 
 
 MODEL_KINDS: dict[str, ModelKind] = {}
@@ -121,7 +121,7 @@ register_model_kind(ModelKind("lmt", "dockxai fit-lmt", per_action=False))
 register_model_kind(ModelKind("ort", "dockxai fit-ort --action {action}", per_action=True, log="ort_log"))
 register_model_kind(ModelKind("nnrt", "dockxai fit-nnrt --action {action}", per_action=True, log="nnrt_metrics"))
 register_model_kind(ModelKind("sr", "dockxai fit-sr --action {action}", per_action=True, log="sr_front", index="length",
-                              at_most=True, best="best", evaluated=False))
+                              at_most=True, best="best"))
 register_model_kind(ModelKind("ort-untildocked", "dockxai fit-ort --episodes-table until-docked --action {action}",
                               per_action=True, log="ort_untildocked_log"))
 register_model_kind(ModelKind("dagger-ort", "dockxai dagger --model ort --depth {depth}", per_action=True))
@@ -355,12 +355,13 @@ TABLES: dict[str, TableSpec] = {
     ),
     "closed_loop": TableSpec(
         "evaluation/closed_loop.parquet", "dockxai evaluate",
-        "One row per configuration (`agent`, `lmt:f1` ... `lmt:all`, `ort:f3:8`, `nnrt:a1:2`, `ort:all:4` (the ORTs of "
-        "one depth driving all five actions), `ort:all:chosen` (the five at the jointly chosen depths)); every "
+        "One row per configuration (`agent`, `lmt:f1` ... `lmt:all`, `ort:f3:8`, `nnrt:a1:2`, `sr:f3:14` (the formula "
+        "of length 14 of f3's front), `ort:all:4` (the ORTs of one depth driving all five actions), `sr:all:best` (each "
+        "action's `sr:best` formula driving it), `ort:all:chosen` (the five at the jointly chosen depths)); every "
         "configuration sails the agent's evaluation starts, so each difference to the agent is paired.",
         (column("configuration", "str", "who drives"), column("kind", "str", "model kinds driving, `+`-joined, or `agent`"),
          column("replaced", "str", "replaced actions: none, all or e.g. f3"),
-         column("depth", "int", "depth of the trees when they share one, else -1"),
+         column("depth", "int", "depth of the trees (length of the formulas) when they share one, else -1"),
          column("episodes", "int", "starts sailed"), column("collisions", "int", "episodes that hit land"),
          Columns(("collision_rate", "collision_low", "collision_high"), "float", "collision rate and its 95 % Wilson interval"),
          column("dockings", "int", "episodes that ended docked"),
@@ -412,9 +413,13 @@ TABLES: dict[str, TableSpec] = {
     ),
     "offline": TableSpec(
         "evaluation/offline.parquet", "dockxai evaluate",
-        "Scores on the test split of every model, and of the LMT and the five chosen ORTs over all actions.",
-        (column("model", "str", "lmt, ort, nnrt or ort-five"), column("action", "str", "action, or `all`"),
-         column("depth", "int", "depth, -1 where none"), Columns(("mae", "mse", "r2"), "float", "test-split scores")),
+        "Scores on the test split of every model (as a controller applies it: clipped to [-1, 1], a formula's "
+        "non-finite value as 0), and over all actions of the LMT, the five chosen ORTs and the five `sr:best` formulas.",
+        (column("model", "str", "a model kind (lmt, ort, nnrt, sr, ...), `ort-five` (the five chosen ORTs) or `sr-best` "
+                                "(the five `sr:best` formulas)"),
+         column("action", "str", "action, or `all`"),
+         column("depth", "int", "depth (length for sr), -1 where none"),
+         Columns(("mae", "mse", "r2"), "float", "test-split scores")),
     ),
     "scenarios": TableSpec(
         "evaluation/scenarios.parquet", "dockxai evaluate",
@@ -431,6 +436,8 @@ OTHER_FILES: tuple[tuple[str, str, str], ...] = (
     ("models/<kind>/<action>/depth_<d>.json", "dockxai fit-ort / fit-nnrt / dagger",
      "the chosen tree of each depth for one action (kinds `ort`, `ort-untildocked`, `nnrt`, `dagger-ort`, "
      "`dagger-lmt`); see models.md"),
+    ("models/sr/<action>/length_<L>.json", "dockxai fit-sr",
+     "each formula of the action's symbolic-regression front (kind `sr`); see models.md"),
     ("dagger/<model>_<d>_checkpoint/", "dockxai dagger",
      "the finished iterations of a running `dagger` (rows, table row and trees of each; removed when it ends): "
      "a rerun with the same options and inputs resumes after the last finished iteration"),

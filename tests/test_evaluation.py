@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -99,7 +101,7 @@ class TreeModel:
     def __init__(self, tree):
         self.tree = tree
 
-    def raw_tree_(self):
+    def raw_tree(self):
         return self.tree
 
 
@@ -155,3 +157,58 @@ def test_evaluate_writes_every_table(agent, data_dir):
     assert list(only.closed_loop["configuration"]) == ["agent", "lmt:f1", "lmt:f2", "lmt:f3"]  # always paired
     with pytest.raises(DockxaiError, match="matches no configuration"):
         run(episodes=4, seconds=30, only=("ort:a9:*",))
+
+
+def test_evaluate_judges_every_formula_of_a_front_and_the_five_best(agent, data_dir, tmp_path, run_cli):
+    from sklearn.metrics import r2_score
+
+    from dockxai.symbolic import parse_infix
+    from tests.synthetic_formulas import write_front
+
+    directory = tmp_path / "data"
+    shutil.copytree(data_dir, directory)
+    data = DataDir(directory)
+    f3 = ["0.05", "0.5 * tanh(u)", "0.5 * tanh(u) - 0.001 * x_tilde"]  # lengths 1, 4, 8
+    write_front(directory, "f3", f3, best=1)
+
+    def run(*only):
+        return evaluate.run(evaluate.Config(episodes=6, seconds=60, only=only, agent=agent.path), data, quiet=True)
+
+    # One action's front: its members replace f3 one at a time; no five-formula controller without the other four.
+    summary = run("agent", "sr:*")
+    closed = summary.closed_loop.set_index("configuration")
+    assert list(closed.index) == ["agent", "sr:f3:1", "sr:f3:4", "sr:f3:8"]
+    assert list(closed.loc["sr:f3:1":, "depth"]) == [1, 4, 8] and set(closed.loc["sr:f3:1":, "kind"]) == {"sr"}
+    assert set(closed.loc["sr:f3:1":, "replaced"]) == {"f3"}
+    test = data.episodes.read().query("split == 'test'")
+    formulas = summary.offline[summary.offline["model"] == "sr"]
+    assert list(zip(formulas["action"], formulas["depth"])) == [("f3", 1), ("f3", 4), ("f3", 8)]
+    for text, r2 in zip(f3, formulas["r2"]):
+        expected = np.clip(parse_infix(text, STATE_COLUMNS).predict(test[list(STATE_COLUMNS)]), -1, 1)
+        assert r2 == pytest.approx(r2_score(test["f3"], expected), abs=1e-12)
+    assert "sr-best" not in set(summary.offline["model"])
+
+    # Fronts for every action: `sr:all:best` drives each action by its best member, as simulate does.
+    others = {"f1": ["0.1", "0.2 * tanh(0.01 * y_tilde)"], "f2": ["-0.1"], "a1": ["0.3 * tanh(r)"],
+              "a2": ["0.0", "0.2 * tanh(0.01 * y_tilde)", "0.2 * tanh(0.01 * y_tilde) + 0.01 * u"]}
+    for action, texts in others.items():
+        write_front(directory, action, texts, best=0 if action == "a2" else -1)
+    summary = run("agent", "sr:all:*")
+    assert list(summary.closed_loop["configuration"]) == ["agent", "sr:all:best"]
+    row = summary.closed_loop.iloc[1]
+    assert row["kind"] == "sr" and row["replaced"] == "all" and row["depth"] == -1
+    code, _, stderr = run_cli("--quiet", "--data-dir", str(directory), "simulate", "--agent", str(agent.path),
+                              "--replace", "all=sr:best", "--episodes", "6", "--seconds", "60")
+    assert code == 0, stderr
+    alone = pd.read_parquet(directory / "simulate" / "episodes.parquet")
+    paired = pd.read_parquet(directory / "evaluation" / "outcomes.parquet")
+    paired = paired[paired["configuration"] == "sr:all:best"].sort_values("episode")
+    np.testing.assert_array_equal(paired["collided"], alone["collided"])
+    np.testing.assert_array_equal(paired["docked"], alone["docked"])
+    best = {"f3": f3[1], "f1": others["f1"][-1], "f2": "-0.1", "a1": "0.3 * tanh(r)", "a2": "0.0"}
+    prediction = np.column_stack([np.clip(parse_infix(best[a], STATE_COLUMNS).predict(test[list(STATE_COLUMNS)]), -1, 1)
+                                  for a in ACTION_COLUMNS])
+    pooled = summary.offline.set_index("model").loc["sr-best"]
+    assert pooled["action"] == "all"
+    assert pooled["r2"] == pytest.approx(r2_score(test[list(ACTION_COLUMNS)], prediction,
+                                                  multioutput="variance_weighted"), abs=1e-12)

@@ -150,11 +150,13 @@ def test_best_never_stands_for_another_member(fitted_all, tmp_path):
         parse_replacement("f3=sr:best", ModelLibrary(data), lambda kind, action: best_depth(data, kind, action))
 
 
-def test_evaluate_does_not_list_formulas_yet(fitted_all):
+def test_evaluate_lists_every_formula_of_every_front(fitted_all):
     data = DataDir(fitted_all)
-    assert data.find_models() == [] and ModelLibrary(data).refs == []
-    refs = data.find_models(("sr",))
-    assert {ref.action for ref in refs} == set(ACTION_COLUMNS) and all(ref.kind == "sr" for ref in refs)
+    refs = data.find_models()
+    assert refs == data.find_models(("sr",)) == ModelLibrary(data).refs
+    assert [(ref.action, ref.depth) for ref in refs] == [
+        (action, int(length)) for action in ACTION_COLUMNS for length in data.sr_front(action).read()["length"]]
+    assert all(ref.kind == "sr" for ref in refs)
     assert data.model("sr", "a2", 7) == fitted_all / "models" / "sr" / "a2" / "length_7.json"
 
 

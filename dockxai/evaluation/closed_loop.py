@@ -1,7 +1,7 @@
 """Closed loop: configurations of trees and agent sailing the same starts, paired with the agent.
 
 Every configuration (the agent alone; a model replacing the action(s) it was fitted for; a set of
-trees replacing all five) sails the same starts, batched in one rollout, so that each one's
+trees or formulas replacing all five) sails the same starts, batched in one rollout, so that each one's
 outcome on a start pairs with the agent's on that start. Each rate gets its Wilson 95 % interval
 and each difference to the agent Newcombe's paired interval (`dockxai.evaluation.paired`). The
 depth of each action's tree for the five-tree controller is chosen jointly
@@ -27,6 +27,9 @@ from dockxai.simulation.rollout import rollout
 
 FIVE_ORTS = "ort:all:chosen"
 """The configuration of the five ORTs at the jointly chosen depths driving every action."""
+
+FIVE_FORMULAS = "sr:all:best"
+"""The configuration of each action's `sr:best` formula driving it (`simulate --replace all=sr:best`)."""
 
 CLOSED_LOOP_COLUMNS = (
     "configuration", "kind", "replaced", "depth", "episodes", "collisions", "collision_rate", "collision_low",
@@ -88,6 +91,23 @@ def closed_loop(agent: AgentFile, configurations: list[Configuration], eta: np.n
     """`sail` then `summarize`: one row per configuration (CLOSED_LOOP_COLUMNS)."""
     return summarize(sail(agent, configurations, eta, nu, target, seconds, quiet=quiet, description=description),
                      configurations, margins=margins)
+
+
+def shortest_passing(rows: pd.DataFrame) -> tuple[pd.Series | None, pd.Series | None]:
+    """The shortest passing and the best of one action's single replacements.
+
+    `rows` are `summarize` rows (CLOSED_LOOP_COLUMNS) of models of one kind replacing one action,
+    `depth` their depth (a formula's length). Returns (the row of least depth whose `passes` holds,
+    or None when none does; the best row: passing first, then the lowest collision rate, the
+    highest docked rate, the least depth), or (None, None) for no rows.
+    """
+    if rows.empty:
+        return None, None
+    passing = rows[rows["passes"].astype(bool)]
+    first = passing.loc[passing["depth"].idxmin()] if len(passing) else None
+    order = rows.assign(fails=~rows["passes"].astype(bool), undocked=-rows["docked_rate"])
+    order = order.sort_values(["fails", "collision_rate", "undocked", "depth"], kind="stable")
+    return first, rows.loc[order.index[0]]
 
 
 def outcome_of(outcomes: pd.DataFrame, name: str) -> Outcome:

@@ -72,8 +72,8 @@ class ModelLibrary:
     """Loads each model file once, checks that it reads the simulator's nine states, and hands
     out one ActionModel per model and action (so the raw-unit tree is built once).
 
-    `refs` are the files `evaluate` judges (`DataDir.find_models()`); kinds it does not judge yet
-    (`sr`) are found when first asked for.
+    `refs` are the files `evaluate` judges (`DataDir.find_models()`, the trees and the formulas);
+    a kind registered with `evaluated=False` is found when first asked for.
     """
 
     def __init__(self, data: DataDir) -> None:

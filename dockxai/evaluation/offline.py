@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 import pandas as pd
 
@@ -12,9 +14,11 @@ from dockxai.evaluation.models import Configuration, ModelLibrary
 from dockxai.layout import MODEL_KINDS
 
 
-def offline_metrics(library: ModelLibrary, episodes: pd.DataFrame, five: Configuration | None) -> pd.DataFrame:
-    """Test-split MAE, MSE, R^2 per model and action, plus models of all actions (the LMT) and the
-    five chosen ORTs (`five`, when there is one) pooled over all actions."""
+def offline_metrics(library: ModelLibrary, episodes: pd.DataFrame,
+                    pooled: Mapping[str, Configuration] | None = None) -> pd.DataFrame:
+    """Test-split MAE, MSE, R^2 per model and action, plus models of all actions (the LMT) and each
+    configuration of `pooled` (model name -> a configuration driving all five, e.g. `ort-five` for
+    the five chosen ORTs, `sr-best` for the five best formulas) pooled over all actions."""
     X, Y = split_arrays(episodes, "test")
     rows = []
     for ref in library.refs:
@@ -27,7 +31,7 @@ def offline_metrics(library: ModelLibrary, episodes: pd.DataFrame, five: Configu
         if not per_action:
             rows.append({"model": ref.kind, "action": "all", "depth": -1,
                          **regression_scores(Y, np.column_stack([predictions[a] for a in ACTION_COLUMNS]))})
-    if five is not None:
-        prediction = np.column_stack([five.models[a].predict(X) for a in ACTION_COLUMNS])
-        rows.append({"model": "ort-five", "action": "all", "depth": -1, **regression_scores(Y, prediction)})
+    for model, configuration in (pooled or {}).items():
+        prediction = np.column_stack([configuration.models[a].predict(X) for a in ACTION_COLUMNS])
+        rows.append({"model": model, "action": "all", "depth": -1, **regression_scores(Y, prediction)})
     return pd.DataFrame(rows, columns=["model", "action", "depth", "mae", "mse", "r2"])

@@ -1,10 +1,14 @@
 """`dockxai evaluate`: every fitted model judged offline and in closed loop, and scenario traces.
 
-Offline: MAE, MSE and R^2 on the test split for each model, action and depth, and pooled over the
-actions for models of all five and for the chosen five ORTs. Closed loop: every configuration (the
-agent alone; each model replacing its action; the LMT replacing all five; the ORTs of one depth
-replacing all five; the five ORTs at the jointly chosen depths) sails the same evaluation starts,
-paired with the agent. The depths of the five-ORT controller are chosen on separate validation
+Offline: MAE, MSE and R^2 on the test split for each model, action and depth (length for the
+formulas of symbolic regression), and pooled over the actions for models of all five, the chosen
+five ORTs and the five best formulas. Closed loop: every configuration (the agent alone; each
+model replacing its action, every member of each action's formula front among them; the LMT
+replacing all five; the ORTs of one depth replacing all five; the five `sr:best` formulas, as
+`simulate --replace all=sr:best` resolves them: the front member each `fit-sr` flags `best`, the
+shortest within 0.001 of the front's highest validation R^2; the five ORTs at the jointly chosen
+depths) sails the same evaluation starts, paired with the agent. Without formula files in the
+data directory, the formulas' rows are simply absent. The depths of the five-ORT controller are chosen on separate validation
 starts (`dockxai.evaluation.depth_choice`): per action the shallowest depth whose single
 replacement passes the paired test, then one-action moves until the five pass together, so the
 rates reported on the evaluation starts are not the ones the choice was made on.
@@ -144,7 +148,8 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
     episodes = data.episodes.read()
     region = start_region(config.phase)
     single = single_configurations(library)
-    candidates = single + uniform_sets(library)
+    formulas = _five_formulas(data, library)
+    candidates = single + uniform_sets(library) + ([formulas] if formulas is not None else [])
     wants_five = not config.only or any(fnmatch.fnmatchcase(FIVE_ORTS, p) for p in config.only)
     selected = matching(candidates, config.only)
     if not selected and not wants_five:
@@ -159,7 +164,8 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
     eta, nu, target = region.sample(np.random.default_rng(config.seed), config.episodes)
     outcomes = sail(agent, selected, eta, nu, target, config.seconds, quiet=quiet, description="closed loop")
     results = summarize(outcomes, selected, margins=config.margins)
-    offline = offline_metrics(library, episodes, five)
+    pooled = {name: c for name, c in (("ort-five", five), ("sr-best", formulas)) if c is not None}
+    offline = offline_metrics(library, episodes, pooled)
     traces = scenario_traces(agent, scenario_configurations(library, single, five), config.seconds, quiet=quiet)
 
     inputs = [agent.path] if agent.path else []
@@ -174,6 +180,19 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
         data.closed_loop.write(results, record),  # last: the Makefile's target
     ]
     return Summary(config, results, chosen, search, offline, paths)
+
+
+def _five_formulas(data: DataDir, library):
+    """`sr:all:best`: each action's best formula driving it, resolved as `simulate --replace
+    all=sr:best` does; None unless every action has formula files."""
+    from dockxai.evaluation.closed_loop import FIVE_FORMULAS
+    from dockxai.evaluation.models import Configuration
+    from dockxai.stages.simulate import best_depth, parse_replacement
+
+    if not all(library.available("sr", action) for action in ACTION_COLUMNS):
+        return None
+    best = parse_replacement("all=sr:best", library, lambda kind, action: best_depth(data, kind, action))
+    return Configuration(FIVE_FORMULAS, best.models)
 
 
 def _choose_five(config: Config, library, agent, region, quiet: bool):
