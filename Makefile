@@ -69,8 +69,7 @@ $(DATA)/metrics/nnrt_%.parquet: $(EPISODES) | $(STAMP)
 	$(FIT) fit-nnrt --action $* --max-depth 4 --lambdas 1e-6
 
 # A fixed budget of evaluations per action, one engine thread each, two actions at a time (make's
-# jobs). evaluate does not read the formulas yet, so they are listed after it below: make starts them
-# only when no input of evaluate is ready, and they mostly run beside it.
+# jobs), beside the tree fits; evaluate sails every formula of each front, so it waits for them.
 $(DATA)/metrics/sr_%.parquet: $(EPISODES) | $(STAMP)
 	$(FIT) fit-sr --action $* --evaluations 100000 --jobs 1
 
@@ -86,10 +85,10 @@ $(UNTIL_DOCKED): $(AGENT) | $(STAMP)
 $(DATA)/metrics/ort-untildocked_%.parquet: $(UNTIL_DOCKED) | $(STAMP)
 	$(FIT) fit-ort --episodes-table until-docked --action $* --max-depth $(DAGGER_DEPTH) --jobs 1
 
-$(EVALUATION): $(AGENT) $(LMT) $(ORT) $(NNRT) $(DAGGER) $(ORT_UNTIL_DOCKED) | $(STAMP)
+$(EVALUATION): $(AGENT) $(LMT) $(ORT) $(NNRT) $(SR) $(DAGGER) $(ORT_UNTIL_DOCKED) | $(STAMP)
 	$(DOCKXAI) evaluate
 
-$(REPORT): $(EVALUATION) $(SR) | $(STAMP)
+$(REPORT): $(EVALUATION) | $(STAMP)
 	$(DOCKXAI) report
 
 # Retrain the shipped agent from scratch (not part of `all`; about an hour on 2 cores).

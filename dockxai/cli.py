@@ -302,8 +302,8 @@ def explain_command(
     as_json: bool = option(explain.Config, "as_json", "--json"),
     agent: Path = option(explain.Config, "agent"),
 ) -> None:
-    """Explain one decision of MODEL (ort:f3:3, ort:all:3, nnrt:f1:2, lmt, lmt:f3) at one state: path, leaf terms,
-    eq. 2.29 importances, Shapley values, the agent's action. E.g. dockxai explain ort:f3:3 --episode 0 --t 100."""
+    """Explain one decision of MODEL (ort:f3:3, ort:all:3, nnrt:f1:2, lmt, lmt:f3, sr:f3:14) at one state: path, leaf
+    terms, eq. 2.29 importances, Shapley values, the agent's action. E.g. dockxai explain ort:f3:3 --episode 0 --t 100."""
     options = settings(context)
     config = explain.Config(model=model, state=state, episode=episode, t=t, trace=trace, configuration=configuration,
                             background=background, as_json=as_json, agent=agent, seed=options.seed)

@@ -335,3 +335,77 @@ def test_every_config_field_has_a_docstring_and_a_state_suffices():
     docs = field_docs(explain.Config)
     assert set(docs) == {f.name for f in fields(explain.Config)} and all(docs.values())
     assert explain.Config(state=FULL).spec == explain.ModelSpec("lmt", ACTION_COLUMNS, None)
+
+
+FORMULAS = ["0.1", "0.5 * tanh(2 * u) - 0.003 * x_tilde + 0.2",
+            "0.5 * tanh(2 * u) - x_tilde * 0.003 + 0.2 + sqrt(abs(d_obs)) / (1 + square(psi_tilde))"]
+"""A hand-written f3 front of lengths 1, 12 and 21."""
+
+
+@pytest.fixture(scope="module")
+def formula_dir(data_dir, tmp_path_factory):
+    from tests.synthetic_formulas import write_front
+
+    root = tmp_path_factory.mktemp("explain-sr")
+    shutil.copytree(data_dir, root, dirs_exist_ok=True)
+    write_front(root, "f3", FORMULAS, best=1)
+    return root
+
+
+def test_a_formula_is_explained_by_terms_that_add_up_to_its_value(formula_dir, run_cli, agent):
+    from dockxai.symbolic import parse_infix
+
+    document = explain_json(run_cli, formula_dir, "sr:f3:20", "--episode", "6", "--t", "17")
+    state = episode_state(formula_dir, 6, 17)
+    expression = parse_infix(FORMULAS[1], STATE_COLUMNS)  # the longest member of at most 20 nodes
+    prediction = expression.predict(state[None])[0]
+    assert document["model"] == "sr:f3:20" and document["kind"] == "sr"
+    (explained,) = document["actions"]
+    assert explained["model"] == "sr:f3:12" and explained["path"] == []
+    leaf = explained["leaf"]
+    assert leaf["form"] == "formula" and leaf["formula"] == str(expression) and leaf["node"] is None
+    assert explained["prediction"] == pytest.approx(prediction, abs=1e-12)
+    assert math.fsum([leaf["intercept"], *(t["value"] for t in leaf["terms"])]) == pytest.approx(prediction, abs=1e-12)
+    # 0.5 * tanh(2 u) - 0.003 x_tilde + 0.2, term by term
+    u, x_tilde = state[STATE_COLUMNS.index("u")], state[STATE_COLUMNS.index("x_tilde")]
+    assert leaf["intercept"] == 0.2
+    assert [(t["label"], t["coefficient"]) for t in leaf["terms"]] == [("tanh(2 * u)", 0.5), ("x_tilde", -0.003)]
+    assert [t["factor"] for t in leaf["terms"]] == pytest.approx([np.tanh(2 * u), x_tilde], abs=1e-15)
+    assert [t["value"] for t in leaf["terms"]] == pytest.approx([0.5 * np.tanh(2 * u), -0.003 * x_tilde], abs=1e-15)
+    # eq. 2.29 on the formula's gradient, the Shapley values on its predictions
+    gradient = np.zeros(len(STATE_COLUMNS))
+    gradient[STATE_COLUMNS.index("u")] = 1 - np.tanh(2 * u) ** 2
+    gradient[STATE_COLUMNS.index("x_tilde")] = -0.003
+    contribution = gradient * state
+    expected = dict(zip(STATE_COLUMNS, contribution / np.abs(contribution).sum()))
+    assert explained["importance"] == pytest.approx(expected, abs=1e-12)
+    episodes = DataDir(formula_dir).episodes.read()
+    train = episodes.loc[episodes["split"] == "train", list(STATE_COLUMNS)].to_numpy()
+    background = train[np.sort(np.random.default_rng(SEED).choice(len(train), size=BACKGROUND, replace=False))]
+    base = expression.predict(background).mean()
+    assert explained["shapley"]["base_value"] == pytest.approx(base, abs=1e-12)
+    assert math.fsum(explained["shapley"]["values"].values()) == pytest.approx(prediction - base, abs=1e-9)
+    assert all(explained["shapley"]["values"][name] == 0 for name in STATE_COLUMNS if name not in ("u", "x_tilde"))
+    agent_action = agent.act(state[None])[0, ACTION_COLUMNS.index("f3")]
+    assert explained["agent_action"] == pytest.approx(agent_action, abs=1e-12)
+    assert explained["difference"] == pytest.approx(np.clip(prediction, -1, 1) - agent_action, abs=1e-12)
+
+
+def test_a_formula_explained_in_text(formula_dir, run_cli):
+    code, out, err = run_cli("--data-dir", str(formula_dir), "explain", "sr:f3:21", "--episode", "6", "--t", "17")
+    assert code == 0, err
+    assert "f3: sr:f3:21 gives " in out and "no splits: one formula answers everywhere" in out
+    assert f"formula: f3 = {parse_formula(FORMULAS[2])}" in " ".join(out.split())
+    assert "as a sum of terms: f3 = 0.2 + 0.5 tanh(2 * u) - 0.003 x_tilde + sqrt(abs(d_obs)) / (1 + square(psi_tilde))" \
+        in " ".join(out.split())
+    assert "sum = prediction" in out and "Shapley values sum to the prediction" in out
+    assert "no SR of length at most 20 for f1 (fitted lengths: none); run `dockxai fit-sr --action f1`" in fails(
+        run_cli, formula_dir, "sr:all:20", "--state", FULL)
+    assert "length '0' in MODEL 'sr:f3:0' is not a whole number >= 1" in fails(run_cli, formula_dir, "sr:f3:0",
+                                                                               "--state", FULL)
+
+
+def parse_formula(text):
+    from dockxai.symbolic import parse_infix
+
+    return str(parse_infix(text, STATE_COLUMNS))

@@ -579,3 +579,57 @@ def test_the_explanation_package_imports_no_stage_cli_report_storage_or_dataset_
             names = ([alias.name for alias in node.names] if isinstance(node, ast.Import)
                      else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
             assert not [n for n in names if n.startswith(forbidden)], f"{source.name} imports {names}"
+
+
+# -- formulas of symbolic regression --------------------------------------------------------------
+
+FORMULA = ("0.7 - (0.5 * tanh(0.02 * y_tilde) - u * (-0.3)) + exp(-0.01 * d_obs) / (1 + square(psi_tilde))"
+           " - sqrt(abs(v) + 0.5) * 2 + 3 * 0.1")
+"""Every operator, a nested difference (its inner terms change sign) and a term without variables."""
+
+
+def test_a_formulas_terms_add_up_to_its_value_at_every_state(data):
+    from dockxai.symbolic import parse_infix
+
+    expression = parse_infix(FORMULA, STATE_COLUMNS)
+    model = as_explainable(expression, action="f3")
+    states = data[2]
+    np.testing.assert_array_equal(model.predict(states)[:, 0], expression.predict(states))
+    for state in states:
+        leaf = model.local_model(state, 0).leaf
+        assert leaf.form == "formula" and leaf.formula == str(expression)
+        assert leaf.total == pytest.approx(expression.predict(state[None])[0], abs=1e-12)
+        assert [(t.label, t.coefficient) for t in leaf.terms] == [
+            ("tanh(0.02 * y_tilde)", -0.5), ("u", -0.3), ("exp(-0.01 * d_obs) / (1 + square(psi_tilde))", 1.0),
+            ("sqrt(abs(v) + 0.5)", -2.0)]
+        for term in leaf.terms:
+            assert term.value == term.coefficient * term.factor and term.feature is None
+        v, y_tilde = state[STATE_COLUMNS.index("v")], state[STATE_COLUMNS.index("y_tilde")]
+        assert leaf.terms[0].factor == np.tanh(0.02 * y_tilde)
+        assert leaf.terms[3].value == pytest.approx(-2 * np.sqrt(abs(v) + 0.5), abs=1e-15)
+        assert leaf.intercept == pytest.approx(0.7 + 0.3, abs=1e-15)
+
+
+def test_a_formulas_gradient_matches_central_differences(data):
+    from dockxai.explanation import formula_gradient
+    from dockxai.symbolic import parse_infix
+
+    expression = parse_infix(FORMULA.replace("abs(v)", "abs(v) * x_tilde / (1 + square(x_tilde))"), STATE_COLUMNS)
+    for state in data[2]:
+        step = 1e-6 * np.maximum(1.0, np.abs(state))
+        numeric = np.array([(expression.predict((state + np.eye(9)[j] * step[j])[None])[0]
+                             - expression.predict((state - np.eye(9)[j] * step[j])[None])[0]) / (2 * step[j])
+                            for j in range(9)])
+        np.testing.assert_allclose(formula_gradient(expression, state), numeric, rtol=1e-5, atol=1e-9)
+
+
+def test_a_formula_that_is_not_finite_predicts_the_neutral_action():
+    from dockxai.symbolic import parse_infix
+
+    model = as_explainable(parse_infix("1 / u + 0.25", STATE_COLUMNS), action="a1")
+    states = np.zeros((2, 9))
+    states[1, STATE_COLUMNS.index("u")] = 4.0
+    np.testing.assert_array_equal(model.predict(states)[:, 0], [0.0, 0.5])
+    explanation = explain_state(model, states[1], actions=["a1"]).actions[0]
+    assert explanation.prediction == 0.5 and explanation.path == ()
+    assert explanation.importance == pytest.approx([0, 0, 0, -1.0, 0, 0, 0, 0, 0])  # d/du (1/u) = -1/u^2 < 0

@@ -9,8 +9,9 @@ For every action the model drives: the path of splits (raw units), the leaf's fo
 terms that sum with the intercept to the prediction, thesis eq. 2.29's importances, exact
 interventional Shapley values against the background (they sum to the prediction minus the mean
 background prediction, and cover constant and nonlinear leaves), and the agent's action beside it.
-Models: LMT, ORT (and DAgger trees, which are LMTs or ORTs), NNRT, or anything implementing
-`ExplainableModel` (see `register_explainer`).
+Models: LMT, ORT (and DAgger trees, which are LMTs or ORTs), NNRT, the formulas of symbolic
+regression (`dockxai.symbolic.Expression`: no path; the terms of the top-level sum), or anything
+implementing `ExplainableModel` (see `register_explainer`).
 """
 
 from dockxai.explanation.explain import (
@@ -21,10 +22,12 @@ from dockxai.explanation.explain import (
 )
 from dockxai.explanation.models import (
     ExplainableModel,
+    Formula,
     HingeTree,
     LinearLeafTree,
     LocalModel,
     as_explainable,
+    formula_gradient,
     raw_splits,
     raw_tree,
     register_explainer,
@@ -56,6 +59,7 @@ __all__ = [
     "Agent",
     "AxisSplit",
     "ExplainableModel",
+    "Formula",
     "HingeTree",
     "HyperplaneSplit",
     "LeafModel",
@@ -73,6 +77,7 @@ __all__ = [
     "eq_229_importance",
     "exact_shapley",
     "explain_state",
+    "formula_gradient",
     "parse_state",
     "raw_splits",
     "raw_tree",

@@ -64,7 +64,10 @@ def _action_lines(explanation: ActionExplanation, precision: int) -> list[str]:
                  f"model - agent = {_number(explanation.difference, p)}")
     lines = [head]
     lines += _path_lines(explanation, p)
-    lines += _wrapped(f"  leaf model: {explanation.action} = ", _formula_tokens(explanation, p))
+    if explanation.leaf.formula is not None:
+        lines += _wrapped(f"  formula: {explanation.action} = ", explanation.leaf.formula.split(" "))
+    lead = "as a sum of terms" if explanation.leaf.form == "formula" else "leaf model"
+    lines += _wrapped(f"  {lead}: {explanation.action} = ", _formula_tokens(explanation, p))
     linear = all(term.feature is not None for term in explanation.leaf.terms)
     if not linear:
         lines += ["  " + line for line in _terms_table(explanation, p)]
@@ -118,13 +121,15 @@ def _formula_tokens(explanation: ActionExplanation, precision: int) -> list[str]
     for term in leaf.terms:
         if term.coefficient != 0:
             sign = "-" if term.coefficient < 0 else "+"
-            tokens.append(f"{sign} {_number(abs(term.coefficient), precision)} {term.label}")
+            scale = "" if abs(term.coefficient) == 1 else f"{_number(abs(term.coefficient), precision)} "
+            tokens.append(f"{sign} {scale}{term.label}")
     return tokens
 
 
 def _terms_table(explanation: ActionExplanation, precision: int) -> list[str]:
     leaf = explanation.leaf
-    rows = [["term", "coefficient", "factor", "value"], ["intercept", "", "", _number(leaf.intercept, precision)]]
+    constant = "constant" if leaf.form == "formula" else "intercept"
+    rows = [["term", "coefficient", "factor", "value"], [constant, "", "", _number(leaf.intercept, precision)]]
     rows += [[t.label, _number(t.coefficient, precision), _number(t.factor, precision), _number(t.value, precision)]
              for t in leaf.terms]
     rows.append(["sum = prediction", "", "", _number(leaf.total, precision)])

@@ -102,8 +102,9 @@ class Term:
     """One additive term of the leaf's formula: `value = coefficient * factor`.
 
     In a linear leaf the factor is the state's value of `feature` (raw units) and the value is
-    that feature's contribution. In an NNRT leaf the factor is a product of hinges |h_l| and
-    `feature` is None.
+    that feature's contribution. In an NNRT leaf the factor is a product of hinges |h_l|, in a
+    formula the value of the subexpression `label` (its coefficient the constant that multiplies
+    it, or +-1), and `feature` is None.
     """
 
     label: str
@@ -121,8 +122,10 @@ class Term:
 class LeafModel:
     """The model that answers at the state: `intercept + sum of the terms' values` is the prediction.
 
-    `form` is "linear" (LMT, ORT), "hinge" (NNRT's eq. 2.33) or whatever a plugged-in model calls
-    its formula; `node` is the leaf's node id (None for a model without leaves).
+    `form` is "linear" (LMT, ORT), "hinge" (NNRT's eq. 2.33), "formula" (a closed-form
+    expression of symbolic regression: its constant and the terms of its top-level sum) or
+    whatever a plugged-in model calls its formula; `node` is the leaf's node id (None for a model
+    without leaves).
     """
 
     form: str
@@ -130,6 +133,9 @@ class LeafModel:
     terms: tuple[Term, ...]
     node: int | None = None
     n_samples: int | None = None
+    formula: str | None = None
+    """The whole formula as readable text (constants to 4 significant digits) for a model that is
+    one formula; None for a tree, whose leaf the intercept and terms describe."""
 
     @property
     def total(self) -> float:
@@ -137,7 +143,7 @@ class LeafModel:
         return math.fsum([self.intercept, *(term.value for term in self.terms)])
 
     def to_dict(self) -> dict[str, Any]:
-        return {"form": self.form, "node": self.node, "n_samples": self.n_samples,
+        return {"form": self.form, "node": self.node, "n_samples": self.n_samples, "formula": self.formula,
                 "intercept": json_number(self.intercept), "terms": [term.to_dict() for term in self.terms],
                 "total": json_number(self.total)}
 

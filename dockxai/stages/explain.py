@@ -4,13 +4,17 @@ One state, taken from `--state` (the nine states by name, raw units), from the e
 (`--episode E --t T`) or from a trace (`--trace PATH --t T`: `simulate/trace.parquet` or
 evaluate's `evaluation/scenarios.parquet`), is explained for every action the model drives: the
 path of splits, the leaf's formula split into terms that sum with the intercept to the
-prediction, thesis eq. 2.29's importances, exact Shapley values against a seeded sample of
-training states, and the agent's action beside the model's. `dockxai.explanation` does the work;
+prediction (for a formula of symbolic regression: the formula, and the terms of its top-level
+sum, which add up with its constant to the prediction), thesis eq. 2.29's importances, exact
+Shapley values against a seeded sample of training states, and the agent's action beside the
+model's. `dockxai.explanation` does the work;
 this stage finds the model, the state, the background and the agent.
 
 MODEL is named as elsewhere in the CLI: `ort:f3:3` (kind:action:depth), `ort:all:3` (the five
-ORTs of depth 3), `nnrt:f1:2`, `lmt` (one tree, all five actions) or `lmt:f3`; any kind of
-`dockxai.layout.MODEL_KINDS` (e.g. `dagger-ort:f3:3`) is read the same way.
+ORTs of depth 3), `nnrt:f1:2`, `lmt` (one tree, all five actions), `lmt:f3`, or `sr:f3:14` (the
+longest formula of at most 14 nodes on f3's front, as `simulate --replace f3=sr:14` takes it;
+`sr:all:14` for every action); any kind of `dockxai.layout.MODEL_KINDS` (e.g. `dagger-ort:f3:3`)
+is read the same way.
 """
 
 from __future__ import annotations
@@ -57,17 +61,17 @@ class ModelSpec:
 
 
 def parse_model(text: str) -> ModelSpec:
-    """'ort:f3:3', 'ort:all:3', 'lmt', 'lmt:f3', 'nnrt:a1:2' -> ModelSpec.
+    """'ort:f3:3', 'ort:all:3', 'lmt', 'lmt:f3', 'nnrt:a1:2', 'sr:f3:14' -> ModelSpec.
 
     Any text that is not such a name raises DockxaiError with one line naming the problem.
     """
     parts = text.strip().lower().split(":")
-    example = "e.g. ort:f3:3, ort:all:3, nnrt:f1:2, lmt or lmt:f3"
+    example = "e.g. ort:f3:3, ort:all:3, nnrt:f1:2, sr:f3:14, lmt or lmt:f3"
     kind = MODEL_KINDS.get(parts[0])
     if kind is None:
         raise DockxaiError(f"unknown model kind {parts[0]!r} in MODEL {text!r}; valid kinds: "
                            f"{', '.join(MODEL_KINDS)} ({example})")
-    shape = f"{kind.name}:ACTION:DEPTH" if kind.per_action else f"{kind.name} or {kind.name}:ACTION"
+    shape = f"{kind.name}:ACTION:{kind.index.upper()}" if kind.per_action else f"{kind.name} or {kind.name}:ACTION"
     if (len(parts) != 3) if kind.per_action else (len(parts) > 2):
         raise DockxaiError(f"MODEL {text!r} is not {shape} ({example})")
     action = parts[1] if len(parts) > 1 else "all"
@@ -76,7 +80,7 @@ def parse_model(text: str) -> ModelSpec:
     depth = None
     if kind.per_action:
         if not _DEPTH.fullmatch(parts[2]) or int(parts[2]) < 1:
-            raise DockxaiError(f"depth {parts[2]!r} in MODEL {text!r} is not a whole number >= 1 ({example})")
+            raise DockxaiError(f"{kind.index} {parts[2]!r} in MODEL {text!r} is not a whole number >= 1 ({example})")
         depth = int(parts[2])
     return ModelSpec(kind.name, ACTION_COLUMNS if action == "all" else (action,), depth)
 
@@ -87,7 +91,8 @@ class Config:
     with --t, or --trace with --t."""
 
     model: str = "lmt"
-    """Fitted model: ort:f3:3 (kind:action:depth), ort:all:3 (all five actions), nnrt:f1:2, lmt or lmt:f3."""
+    """Fitted model: ort:f3:3 (kind:action:depth), ort:all:3 (all five actions), nnrt:f1:2, lmt, lmt:f3, or sr:f3:14
+    (the longest f3 formula of at most 14 nodes)."""
     state: str = ""
     """The state by name in raw units (m, m/s, rad): x_tilde=...,y_tilde=...,l=...,u=...,v=...,r=...,d_obs=...,
     psi_tilde_obs=...,psi_tilde=... (all nine)."""
