@@ -7,8 +7,8 @@ path of splits, the leaf's formula split into terms that sum with the intercept 
 prediction (for a formula of symbolic regression: the formula, and the terms of its top-level
 sum, which add up with its constant to the prediction), thesis eq. 2.29's importances, exact
 Shapley values against a seeded sample of training states, and the agent's action beside the
-model's. `dockxai.explanation` does the work;
-this stage finds the model, the state, the background and the agent.
+model's. `dockxai.explanation` does the work; this stage finds the model, the state, the
+background and the agent.
 
 MODEL is named as elsewhere in the CLI: `ort:f3:3` (kind:action:depth), `ort:all:3` (the five
 ORTs of depth 3), `nnrt:f1:2`, `lmt` (one tree, all five actions), `lmt:f3`, or `sr:f3:14` (the
