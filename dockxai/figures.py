@@ -9,7 +9,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.ticker import MaxNLocator  # noqa: E402
+from matplotlib.ticker import FuncFormatter, MaxNLocator, NullFormatter  # noqa: E402
 
 from dockxai import ACTION_COLUMNS, STATE_COLUMNS  # noqa: E402
 from dockxai.simulation.harbour import Harbour  # noqa: E402
@@ -142,6 +142,50 @@ def depth_curves(best, closed: dict, action: str, thesis_r2, thesis_collisions, 
     right.legend(fontsize=8)
     for ax in (left, right):
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    figure.tight_layout()
+    return save_figure(figure, path)
+
+
+def complexity_curves(fronts: dict, ort_logs: dict, lmt_test, path: Path) -> Path:
+    """Test R^2 against complexity, one panel per action: each formula of the symbolic-regression
+    front against its length (nodes), the chosen ORT of each depth and the LMT against their leaves.
+
+    `fronts` and `ort_logs` map an action to its `sr_front` / `ort_log` table (or None);
+    `lmt_test` is the LMT's test rows of `lmt_metrics` (or None). R^2 below -0.5 is drawn at the
+    panel's lower edge.
+    """
+    actions = [a for a in ACTION_COLUMNS if fronts.get(a) is not None or ort_logs.get(a) is not None]
+    figure, axes = plt.subplots(1, len(actions), figsize=(3.3 * len(actions), 3.6), sharey=True, squeeze=False)
+    floor = -0.5
+    lowest = [1.0]
+    for ax, action in zip(axes[0], actions):
+        front = fronts.get(action)
+        if front is not None:
+            lowest.append(front["test_r2"].min())
+            ax.plot(front["length"], np.maximum(front["test_r2"], floor), marker="o", markersize=4,
+                    label="SR: formula length (nodes)")
+            best = front[front["best"]]
+            ax.scatter(best["length"], np.maximum(best["test_r2"], floor), marker="*", s=140, color="C0",
+                       edgecolors="black", zorder=3, label="SR best")
+        log = ort_logs.get(action)
+        if log is not None:
+            chosen = log[log["chosen"]].sort_values("depth")
+            lowest.append(chosen["test_r2"].min())
+            ax.plot(chosen["n_leaves"], np.maximum(chosen["test_r2"], floor), marker="s", markersize=4,
+                    label="ORT: leaves (depth 1, 2, ...)")
+        if lmt_test is not None and action in set(lmt_test["action"]):
+            row = lmt_test[lmt_test["action"] == action].iloc[0]
+            lowest.append(row["r2"])
+            ax.scatter([row["n_leaves"]], [max(row["r2"], floor)], marker="D", s=50, color="C2", label="LMT: leaves")
+        ax.set_xscale("log")
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:g}"))
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.set_xlabel("complexity (nodes or leaves)")
+        ax.set_title(f"{action}")
+        ax.grid(alpha=0.3, which="both")
+    axes[0, 0].set_ylabel("test R$^2$")
+    axes[0, 0].set_ylim(bottom=max(floor, float(np.nanmin(lowest))) - 0.03, top=1.02)
+    axes[0, -1].legend(fontsize=7, loc="lower right")
     figure.tight_layout()
     return save_figure(figure, path)
 

@@ -26,10 +26,10 @@ def write_front(data_dir: Path, action: str, formulas: Sequence[str], best: int 
     if lengths != sorted(set(lengths)):
         raise ValueError(f"a front has one member per length, by increasing length; got lengths {lengths}")
     record = provenance("fit-sr", parameters={"action": action}, seed=0, inputs=[data.episodes.path])
+    record["engine"] = {"name": "hand-written", "version": "1", "seed": 0}
     rows = []
     for index, expression in enumerate(expressions):
-        save_expression(expression, data.model("sr", action, expression.length),
-                        {**record, "engine": {"name": "hand-written"}})
+        save_expression(expression, data.model("sr", action, expression.length), record)
         row = {"action": action, "length": expression.length, "depth": expression.depth, "infix": str(expression)}
         for split in ("train", "validation", "test"):
             part = episodes[episodes["split"] == split]

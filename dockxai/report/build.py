@@ -277,6 +277,119 @@ def nnrt_section(document: Document, data: DataDir) -> None:
         document.add(Missing("NNRTs", "dockxai fit-nnrt --action all --max-depth 4"))
 
 
+def _physical_action(action: str) -> str:
+    """'f1 = 85 o + 15 kN': the physical action (before the thruster's clip) that a normalized value
+    o of `action` stands for."""
+    from dockxai.simulation.vessel import THRUST_OFFSET, THRUST_SCALE
+
+    j = ACTION_COLUMNS.index(action)
+    scale = "pi/2" if np.isclose(THRUST_SCALE[j], np.pi / 2) else f"{THRUST_SCALE[j]:g}"
+    offset = f" + {THRUST_OFFSET[j]:g}" if THRUST_OFFSET[j] else ""
+    return f"{action} = {scale} o{offset} {'kN' if j < 3 else 'rad'}"
+
+
+def _verdict(action: str, passing, best, evaluated: int, members: int) -> str:
+    """The sentence naming the shortest formula of `action` whose single replacement passes, or
+    saying that none does with the best one's rates (rows of `closed_loop.parquet`)."""
+    def rates(row) -> str:
+        return (f"collisions {_rate(row, 'collision')} ({_difference(row, 'collision')} against the agent), "
+                f"docked {_rate(row, 'docked')} ({_difference(row, 'docked')})")
+
+    of = f"{evaluated} of the front's {members} formulas sailed"
+    if passing is not None:
+        return (f"{action}: the shortest formula whose single replacement passes the paired test has length "
+                f"{int(passing['depth'])} ({of}): {rates(passing)}.")
+    return (f"{action}: no formula of the front passes the paired test when it replaces {action} alone ({of}); the "
+            f"best, length {int(best['depth'])}, had {rates(best)}.")
+
+
+def formula_sections(document: Document, data: DataDir) -> None:
+    """Symbolic regression: the five chosen formulas with units, test R2 against complexity beside
+    the trees', each action's front with closed-loop rates, and the shortest formula that passes."""
+    from dockxai.evaluation.closed_loop import FIVE_FORMULAS, shortest_passing
+    from dockxai.symbolic import load_expression
+
+    document.add(Heading("Symbolic regression: one formula per action (thesis §5.1, future work)"))
+    fronts = {a: data.sr_front(a).read_if_present() for a in ACTION_COLUMNS}
+    fitted = [a for a in ACTION_COLUMNS if fronts[a] is not None]
+    if not fitted:
+        document.add(Missing("the formula fronts", "dockxai fit-sr --action all"))
+        return
+    results = data.closed_loop.read_if_present()
+    closed = _closed_loop(data)
+    engine = data.sr_front(fitted[0]).provenance().get("engine", {})
+    searched = ""
+    if "name" in engine:
+        budget = engine.get("parameters", {}).get("max_evaluations")
+        searched = (f" with {engine['name']} {engine.get('version', '')} (seed {engine.get('seed', '–')}"
+                    + (f", {budget:,} evaluations per action" if budget else "") + ")")
+    document.add(Paragraph(
+        f"`dockxai fit-sr` searched each action's formulas{searched} over the nine states in raw units "
+        "(x_tilde, y_tilde, d_obs in m; u, v in m/s; r in rad/s; psi_tilde_obs, psi_tilde in rad; l is 1 on contact "
+        "with land) and the operators + - * /, square, tanh, exp, abs, sqrt. Its front holds the best formula found "
+        "at each length (nodes: constants, variables, operators). A formula gives the normalized action o, which a "
+        "controller clips to [-1, 1] (where the formula is not finite, it applies 0). The chosen formula of an action "
+        "is the one `simulate --replace all=sr:best` takes: the front member flagged best, the shortest whose "
+        "validation R2 lies within 0.001 of the front's highest. R2 and MAE in the tables are the formulas' own "
+        "(unclipped) scores on the validation and test splits."))
+    chosen = []
+    for action in fitted:
+        best = fronts[action][fronts[action]["best"]]
+        if best.empty:
+            document.add(Missing(f"the best formula of {action}", data.model_made_by("sr", action)))
+            continue
+        row = best.iloc[0]
+        try:
+            legend = load_expression(data.model("sr", action, int(row["length"]))).units_legend()
+        except ValueError:
+            document.add(Missing(f"the model file of {action}'s best formula", data.model_made_by("sr", action)))
+            continue
+        chosen.append({"action": action, "length": int(row["length"]), "formula": f"{action} = {row['infix']}",
+                       "inputs": legend or "none (a constant)", "physical action": _physical_action(action),
+                       "validation R2": row["validation_r2"], "test R2": row["test_r2"]})
+    if chosen:
+        document.add(Table(pd.DataFrame(chosen), "The five chosen formulas (`sr:best`): normalized action o in [-1, 1] "
+                                                 "from the raw states"))
+    offline = data.offline.read_if_present()
+    pooled = None if offline is None else offline[(offline["model"] == "sr-best") & (offline["action"] == "all")]
+    if FIVE_FORMULAS in closed:
+        metrics = pooled.iloc[0] if pooled is not None and len(pooled) else None
+        document.add(Table(pd.DataFrame([{
+            "controller": "the five chosen formulas together", "MAE": np.nan if metrics is None else metrics["mae"],
+            "MSE": np.nan if metrics is None else metrics["mse"], "R2": np.nan if metrics is None else metrics["r2"],
+            **_closed_loop_columns(closed[FIVE_FORMULAS])}]),
+            f"The five formulas replacing the whole agent ({FIVE_FORMULAS}): pooled test metrics (clipped, as the "
+            "controller applies them) and closed-loop rates"))
+    elif len(fitted) == len(ACTION_COLUMNS):
+        document.add(Missing("closed-loop rates of the five formulas together", "dockxai evaluate"))
+    ort_logs = {a: data.ort_log(a).read_if_present() for a in ACTION_COLUMNS}
+    lmt = data.lmt_metrics.read_if_present()
+    lmt_test = None if lmt is None else lmt[lmt["split"] == "test"]
+    curves = figures.complexity_curves(fronts, ort_logs, lmt_test, data.report_figure("sr_complexity"))
+    document.add(Figure(curves.name, "Test R2 against complexity: each formula of the front against its length "
+                                     "(nodes), the ORT of each depth and the LMT against their leaves"))
+    verdicts = []
+    for action in fitted:
+        front = fronts[action]
+        document.add(Heading(f"Formula front for {action}", level=3))
+        rows = [{"length": int(r.length), "formula": r.infix, "validation R2": r.validation_r2, "test R2": r.test_r2,
+                 "test MAE": r.test_mae, "best": "yes" if r.best else "",
+                 **_closed_loop_columns(closed.get(f"sr:{action}:{int(r.length)}"))}
+                for r in front.itertuples(index=False)]
+        document.add(Table(pd.DataFrame(rows), f"The Pareto front of {action}: validation and test scores, and the closed "
+                                               f"loop when the formula replaces {action} alone"))
+        sailed = pd.DataFrame() if results is None else results[
+            (results["kind"] == "sr") & (results["replaced"] == action) & results["depth"].isin(front["length"])]
+        if sailed.empty:
+            document.add(Missing(f"closed-loop rates of {action}'s formulas", "dockxai evaluate"))
+            continue
+        passing, best = shortest_passing(sailed)
+        verdicts.append(_verdict(action, passing, best, len(sailed), len(front)))
+    if verdicts:
+        document.add(Heading("The shortest formula that drives like the agent", level=3),
+                     Paragraph(CLOSED_LOOP_NOTE), *(Paragraph(text) for text in verdicts))
+
+
 def scenario_sections(document: Document, data: DataDir) -> None:
     document.add(Heading("Scenarios from the thesis' Table 4.1 pose (Figures 4.1–4.21)"))
     traces = data.scenarios.read_if_present()
@@ -332,6 +445,7 @@ def build_document(data: DataDir) -> Document:
     chosen_section(document, data)
     summary_section(document, data)
     nnrt_section(document, data)
+    formula_sections(document, data)
     scenario_sections(document, data)
     provenance_section(document, data)
     return document
