@@ -212,3 +212,22 @@ def test_evaluate_judges_every_formula_of_a_front_and_the_five_best(agent, data_
     assert pooled["action"] == "all"
     assert pooled["r2"] == pytest.approx(r2_score(test[list(ACTION_COLUMNS)], prediction,
                                                   multioutput="variance_weighted"), abs=1e-12)
+
+
+def test_shortest_passing_takes_the_least_passing_length_else_the_best_row():
+    from dockxai.evaluation.closed_loop import shortest_passing
+
+    def table(*rows):
+        return pd.DataFrame(rows, columns=["configuration", "depth", "collision_rate", "docked_rate", "passes"])
+
+    passing, best = shortest_passing(table(("sr:f3:12", 12, 0.01, 0.99, True), ("sr:f3:3", 3, 0.20, 0.50, False),
+                                           ("sr:f3:8", 8, 0.02, 0.97, True), ("sr:f3:5", 5, 0.00, 0.99, False)))
+    assert passing["configuration"] == "sr:f3:8"  # the shortest that passes, not the first listed
+    assert best["configuration"] == "sr:f3:12"  # passing before fewer collisions
+    passing, best = shortest_passing(table(("sr:a1:9", 9, 0.04, 0.90, False), ("sr:a1:4", 4, 0.04, 0.92, False),
+                                           ("sr:a1:6", 6, 0.04, 0.92, False), ("sr:a1:2", 2, 0.03, 0.50, False)))
+    assert passing is None and best["configuration"] == "sr:a1:2"  # fewest collisions first
+    _, best = shortest_passing(table(("sr:a1:9", 9, 0.04, 0.90, False), ("sr:a1:6", 6, 0.04, 0.92, False),
+                                     ("sr:a1:4", 4, 0.04, 0.92, False)))
+    assert best["configuration"] == "sr:a1:4"  # then most docked, then the shortest
+    assert shortest_passing(table()) == (None, None)

@@ -1,8 +1,8 @@
 """Closed loop: configurations of trees and agent sailing the same starts, paired with the agent.
 
 Every configuration (the agent alone; a model replacing the action(s) it was fitted for; a set of
-trees or formulas replacing all five) sails the same starts, batched in one rollout, so that each one's
-outcome on a start pairs with the agent's on that start. Each rate gets its Wilson 95 % interval
+trees or formulas replacing all five) sails the same starts, batched in one rollout, so that each
+one's outcome on a start pairs with the agent's on that start. Each rate gets its Wilson 95 % interval
 and each difference to the agent Newcombe's paired interval (`dockxai.evaluation.paired`). The
 depth of each action's tree for the five-tree controller is chosen jointly
 (`dockxai.evaluation.depth_choice`) on validation starts apart from the evaluation starts.

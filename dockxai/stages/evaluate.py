@@ -8,10 +8,11 @@ replacing all five; the ORTs of one depth replacing all five; the five `sr:best`
 `simulate --replace all=sr:best` resolves them: the front member each `fit-sr` flags `best`, the
 shortest within 0.001 of the front's highest validation R^2; the five ORTs at the jointly chosen
 depths) sails the same evaluation starts, paired with the agent. Without formula files in the
-data directory, the formulas' rows are simply absent. The depths of the five-ORT controller are chosen on separate validation
-starts (`dockxai.evaluation.depth_choice`): per action the shallowest depth whose single
-replacement passes the paired test, then one-action moves until the five pass together, so the
-rates reported on the evaluation starts are not the ones the choice was made on.
+data directory, the formulas' rows are simply absent. The depths of the five-ORT controller are
+chosen on separate validation starts (`dockxai.evaluation.depth_choice`): per action the
+shallowest depth whose single replacement passes the paired test, then one-action moves until the
+five pass together, so the rates reported on the evaluation starts are not the ones the choice
+was made on.
 Writes the `evaluation/` tables.
 """
 
