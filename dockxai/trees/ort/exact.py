@@ -26,25 +26,19 @@ import numpy as np
 from numba import njit
 
 from dockxai.trees.lasso import lasso_lower_bound, least_squares_gram
-from dockxai.trees.ort.kernels import fit_leaf, gram_products, unpack
+from dockxai.trees.ort.kernels import fit_leaf, gram_products, grouped_grams, unpack
 
 
 @njit(cache=True)
 def bin_histogram(Xs, y, Xb, member, features, n_bins_max):
     """(len(features), n_bins_max, m(m+1)/2) packed Gram statistics of the member rows in each bin."""
     m = Xs.shape[1] + 2
-    n_pairs = m * (m + 1) // 2
-    histogram = np.zeros((features.size, n_bins_max, n_pairs))
-    z = np.empty(m)
-    products = np.empty(n_pairs)
-    for row in range(Xs.shape[0]):
-        if not member[row]:
-            continue
-        gram_products(Xs, y, row, z, products)
-        for f in range(features.size):
-            target = histogram[f, Xb[row, features[f]]]
-            for k in range(n_pairs):
-                target[k] += products[k]
+    histogram = np.zeros((features.size, n_bins_max, m * (m + 1) // 2))
+    group = np.empty(Xs.shape[0], dtype=np.int64)
+    for f in range(features.size):
+        for row in range(Xs.shape[0]):
+            group[row] = Xb[row, features[f]] if member[row] else -1
+        grouped_grams(Xs, y, group, n_bins_max, histogram[f])
     return histogram
 
 
@@ -92,10 +86,10 @@ def leaf_objective(packed, penalty_weights, baseline_sse, gram, coef):
 
 
 @njit(cache=True)
-def split_bounds(cumulative, features, n_bins, edge_rank, min_leaf, penalty_weights, baseline_sse):
+def split_bounds(cumulative, features, n_bins, edge_rank, min_leaf, penalty_weights, baseline_sse, interiors=True):
     """(bounds (F * nb * 2,), inf where infeasible) of every candidate of `best_split`: entry
     2 (f nb + b) is the edge b of features[f], entry 2 (f nb + b) + 1 the inside of bin b (a
-    candidate only if the bin holds several distinct training values)."""
+    candidate only if `interiors` and the bin holds several distinct training values)."""
     n_selected, n_bins_max, _ = cumulative.shape
     p = penalty_weights.size
     total = cumulative[0, n_bins_max - 1]
@@ -119,7 +113,7 @@ def split_bounds(cumulative, features, n_bins, edge_rank, min_leaf, penalty_weig
             if b < last and n_upto > n_before and min_leaf <= n_upto <= n_total - min_leaf:
                 bounds[index] = lower[f, b] + upper[f, b]
             inside = edge_rank[features[f], b] - (edge_rank[features[f], b - 1] if b > 0 else -1) - 1
-            if (inside > 0 and n_upto - n_before >= 2
+            if (interiors and inside > 0 and n_upto - n_before >= 2
                     and max(n_before + 1, min_leaf) <= min(n_upto - 1, n_total - min_leaf)):
                 bounds[index + 1] = (lower[f, b - 1] if b > 0 else 0.0) + (upper[f, b] if b < last else 0.0)
     return bounds
@@ -127,18 +121,19 @@ def split_bounds(cumulative, features, n_bins, edge_rank, min_leaf, penalty_weig
 
 @njit(cache=True)
 def best_split(cumulative, Xs, y, Xr, Xb, member, features, n_bins, edge_rank, min_leaf, penalty_weights,
-               baseline_sse, cutoff):
+               baseline_sse, cutoff, interiors=True):
     """Best threshold, over every distinct value, for the member rows split into two lasso leaves.
 
     `cumulative` (F, nb, P) holds, per feature of `features` and bin b, the packed Gram statistics
     of the member rows in bins <= b. Returns (index into features, threshold rank, objective share
     of the two leaves), or (-1, -1, cutoff) if no split with `min_leaf` rows on each side has an
-    objective below `cutoff` (pass inf for the plain best split).
+    objective below `cutoff` (pass inf for the plain best split). With `interiors` False only the
+    bin edges are tried (the binned screen alone).
     """
     n_selected, n_bins_max, n_pairs = cumulative.shape
     m = penalty_weights.size + 2
     total = cumulative[0, n_bins_max - 1]
-    bounds = split_bounds(cumulative, features, n_bins, edge_rank, min_leaf, penalty_weights, baseline_sse)
+    bounds = split_bounds(cumulative, features, n_bins, edge_rank, min_leaf, penalty_weights, baseline_sse, interiors)
     gram = np.empty((m, m))
     coef = np.empty(m - 2)
     n_members = int(total[0] + 0.5)
@@ -302,15 +297,14 @@ def root_bin_histograms(Xs, y, Xb, feature, n_bins_root, n_bins_max):
     m = p + 2
     n_pairs = m * (m + 1) // 2
     histogram = np.zeros((n_bins_root, p, n_bins_max, n_pairs))
-    z = np.empty(m)
-    products = np.empty(n_pairs)
-    for row in range(Xs.shape[0]):
-        gram_products(Xs, y, row, z, products)
-        part = histogram[Xb[row, feature]]
-        for g in range(p):
-            target = part[g, Xb[row, g]]
-            for k in range(n_pairs):
-                target[k] += products[k]
+    group = np.empty(Xs.shape[0], dtype=np.int64)
+    for g in range(p):
+        for row in range(Xs.shape[0]):
+            group[row] = Xb[row, feature] * n_bins_max + Xb[row, g]
+        flat = np.zeros((n_bins_root * n_bins_max, n_pairs))
+        grouped_grams(Xs, y, group, n_bins_root * n_bins_max, flat)
+        for b in range(n_bins_root):
+            histogram[b, g] = flat[b * n_bins_max : (b + 1) * n_bins_max]
     return histogram
 
 

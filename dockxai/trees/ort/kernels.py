@@ -214,20 +214,50 @@ def reroute(node, new_feature, new_rank, children_left, children_right, feature,
 
 
 @njit(cache=True)
+def grouped_grams(Xs, y, group, n_groups, out):
+    """Add to out[g] (packed upper triangle, as `gram_products`) the sum of z z^T over the rows of
+    group g, z = [1, Xs[row], y[row]]; rows with group < 0 are skipped. The rows of each group are
+    gathered into one block and multiplied by BLAS: summing row by row costs several times more."""
+    n, p = Xs.shape
+    m = p + 2
+    counts = np.zeros(n_groups + 1, dtype=np.int64)
+    for row in range(n):
+        if group[row] >= 0:
+            counts[group[row] + 1] += 1
+    for g in range(n_groups):
+        counts[g + 1] += counts[g]
+    block = np.empty((counts[n_groups], m))
+    position = counts[:n_groups].copy()
+    for row in range(n):
+        g = group[row]
+        if g >= 0:
+            target = block[position[g]]
+            target[0] = 1.0
+            for j in range(p):
+                target[1 + j] = Xs[row, j]
+            target[m - 1] = y[row]
+            position[g] += 1
+    for g in range(n_groups):
+        start, end = counts[g], counts[g + 1]
+        if end > start:
+            rows = block[start:end]
+            gram = np.dot(rows.T, rows)
+            k = 0
+            for a in range(m):
+                for b in range(a, m):
+                    out[g, k] += gram[a, b]
+                    k += 1
+
+
+@njit(cache=True)
 def slot_grams(Xs, y, leaf_of_row, wanted):
     """(n_slots, m(m+1)/2) packed Gram statistics of the rows of each slot marked in `wanted`."""
     m = Xs.shape[1] + 2
-    n_pairs = m * (m + 1) // 2
-    packed = np.zeros((wanted.size, n_pairs))
-    z = np.empty(m)
-    products = np.empty(n_pairs)
+    packed = np.zeros((wanted.size, m * (m + 1) // 2))
+    group = np.empty(Xs.shape[0], dtype=np.int64)
     for row in range(Xs.shape[0]):
-        leaf = leaf_of_row[row]
-        if wanted[leaf]:
-            gram_products(Xs, y, row, z, products)
-            target = packed[leaf]
-            for k in range(n_pairs):
-                target[k] += products[k]
+        group[row] = leaf_of_row[row] if wanted[leaf_of_row[row]] else -1
+    grouped_grams(Xs, y, group, wanted.size, packed)
     return packed
 
 

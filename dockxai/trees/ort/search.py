@@ -140,6 +140,7 @@ class LocalSearch:
     def __init__(self, problem: Problem, cp: float, random_state: int):
         self.problem = problem
         self.cp = cp
+        self.exact = True  # leaf splits over every distinct value; `run` screens at the bin edges first
         self.rng = np.random.default_rng(random_state)
         self.Xs, self.y = problem.Xs.copy(), problem.y.copy()
         self.Xr, self.Xb = problem.Xr.copy(), problem.Xb.copy()
@@ -326,7 +327,8 @@ class LocalSearch:
                                             features, int(problem.n_bins.max())))
         chosen, threshold_rank, _ = best_split(cumulative, self.Xs[start:end], self.y[start:end], self.Xr[start:end],
                                                self.Xb[start:end], member, features, problem.n_bins, problem.edge_rank,
-                                               problem.min_leaf, problem.penalty_weights, problem.baseline_sse, np.inf)
+                                               problem.min_leaf, problem.penalty_weights, problem.baseline_sse, np.inf,
+                                               self.exact)
         return (-1, -1) if chosen < 0 else (int(features[chosen]), int(threshold_rank))
 
     def _optimize_node(self, node: int) -> bool:
@@ -404,7 +406,15 @@ class LocalSearch:
                 stack += [int(self.right[node]), int(self.left[node])]
 
     def run(self) -> None:
-        """Visit the nodes in random order until a whole pass accepts no move."""
+        """Visit the nodes in random order until a whole pass accepts no move: first with leaf splits
+        among the bin edges, then, from that tree, with leaf splits over every distinct value."""
+        self.exact = False
+        self._converge()
+        self.exact = True
+        self.dirty[: self.size] = self.alive[: self.size]
+        self._converge()
+
+    def _converge(self) -> None:
         while True:
             order = self.rng.permutation(np.flatnonzero(self.alive[: self.size]))
             todo = order[self.dirty[order]]
