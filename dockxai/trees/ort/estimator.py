@@ -18,12 +18,13 @@ refit of every leaf it touches lowers the objective. Passes repeat until no node
 node is tried again only once its rows or a leaf below it have changed (else its answer would be
 the same).
 
-Speed comes from binning: thresholds are quantile bin edges, and the Gram statistics of every
-bin (see `dockxai.trees.lasso`) give, by cumulative sums, the statistics of both children of every
-threshold at once. Splits of a leaf, and of a node whose children are leaves, are screened by a
-lower bound of each child's lasso objective (from lasso duality, tight for small lambda); only
-the candidates whose bound beats the best lasso value found so far get a lasso fit, so the best
-split is exact. Splits of a node with deeper subtrees are screened with the subtrees' leaf
+Speed comes from binning: the Gram statistics of every quantile bin (see `dockxai.trees.lasso`)
+give, by cumulative sums, the statistics of both children of every bin edge at once. Splits of a
+leaf, and of a node whose children are leaves, are screened by a lower bound of each child's
+lasso objective (from lasso duality, tight for small lambda); only the candidates whose bound
+beats the best lasso value found so far get a lasso fit. The search first converges with those
+splits among the bin edges, then runs again from its tree with them over every distinct training
+value (the bins' interiors bounded and scanned the same way), so each such split is exact. Splits of a node with deeper subtrees are screened with the subtrees' leaf
 models held fixed (an upper bound of the refit objective), and the best candidate is refit
 exactly, routing anew only the rows that change sides and refitting only the leaves they change.
 
