@@ -14,16 +14,36 @@ import pandas as pd
 
 from dockxai import ACTION_COLUMNS, STATE_COLUMNS, __version__, figures
 from dockxai.layout import DataDir
-from dockxai.report import thesis
+from dockxai.report import interactive, thesis
 from dockxai.report.document import Document, Figure, Heading, Missing, Paragraph, Table
 
-
-def _percent(value: float) -> str:
-    return "–" if value is None or (isinstance(value, float) and np.isnan(value)) else f"{100 * value:.0f} %"
+ERRORS_NOTE = "MAE, MSE and R² of the normalized action ([-1, 1]) on the test split"
 
 
 def _missing(value) -> bool:
     return value is None or (isinstance(value, float) and np.isnan(value))
+
+
+def _share(value: float) -> str:
+    """A share of a whole as percent with one decimal: '79.9 %'."""
+    return "–" if _missing(value) else f"{100 * value:.1f} %"
+
+
+def _counted(successes: int, trials: int) -> str:
+    """'12.0 % [7.0, 19.8]': successes / trials as percent with its 95 % Wilson interval."""
+    from dockxai.evaluation.metrics import wilson_interval
+
+    if trials <= 0:
+        return "–"
+    low, high = wilson_interval(int(successes), int(trials))
+    return f"{100 * successes / trials:.1f} % [{100 * low:.1f}, {100 * high:.1f}]"
+
+
+def _thesis_rate(value: float | None) -> str:
+    """A rate of the thesis, measured over its THESIS_EPISODES episodes, with the Wilson interval of that count."""
+    if _missing(value):
+        return "–"
+    return _counted(round(value * thesis.THESIS_EPISODES), thesis.THESIS_EPISODES)
 
 
 def _rate(row, what: str) -> str:
@@ -72,9 +92,9 @@ def dataset_section(document: Document, data: DataDir) -> None:
     for split in ("train", "validation", "test"):
         mine = episodes[episodes["split"] == split]
         thesis_samples, thesis_fraction = thesis.DATASET_SPLIT[split]
-        rows.append({"split": split, "episodes": mine["episode"].nunique(), "samples": len(mine),
-                     "fraction": f"{len(mine) / len(episodes):.2%}", "thesis samples": thesis_samples,
-                     "thesis fraction": f"{thesis_fraction:.2%}"})
+        rows.append({"split": split, "episodes": mine["episode"].nunique(), "samples (1 Hz)": len(mine),
+                     "share of samples": _share(len(mine) / len(episodes)), "thesis samples": thesis_samples,
+                     "thesis share": _share(thesis_fraction)})
     per_episode = episodes.groupby("episode").first()
     document.add(
         Table(pd.DataFrame(rows), "Samples per split (this run beside the thesis' 242,384 samples)"),
@@ -100,8 +120,8 @@ def agent_section(document: Document, data: DataDir) -> None:
         "episodes": int(row["episodes"]), "collisions": int(row["collisions"]),
         "collision rate [95 % CI]": _rate(row, "collision"), "docked [95 % CI]": _rate(row, "docked"),
         "mean time to dock (s)": row["mean_time_to_dock"], "median time to dock (s)": row["median_time_to_dock"],
-        "thesis collision rate": _percent(thesis.SUMMARY["agent"]["failure"]),
-    }]), "The PPO agent over the evaluation starts (thesis: 100 episodes)", digits=0))
+        "thesis collisions [95 % CI]": _thesis_rate(thesis.SUMMARY["agent"]["failure"]),
+    }]), f"The PPO agent over the evaluation starts (thesis: {thesis.THESIS_EPISODES} episodes)", digits=0))
 
 
 def lmt_section(document: Document, data: DataDir) -> None:
@@ -112,15 +132,15 @@ def lmt_section(document: Document, data: DataDir) -> None:
         return
     closed = _closed_loop(data)
     test = metrics[metrics["split"] == "test"].set_index("action")
-    rows = [{"action": a, "MAE": test.loc[a, "mae"], "MSE": test.loc[a, "mse"], "R2": test.loc[a, "r2"],
-             "thesis R2": thesis.LMT_R2[a], **_closed_loop_columns(closed.get(f"lmt:{a}")),
-             "thesis collisions": _percent(thesis.LMT_FAILURE[a])} for a in (*ACTION_COLUMNS, "all")]
+    rows = [{"action": a, "MAE": test.loc[a, "mae"], "MSE": test.loc[a, "mse"], "R²": test.loc[a, "r2"],
+             "thesis R²": thesis.LMT_R2[a], **_closed_loop_columns(closed.get(f"lmt:{a}")),
+             "thesis collisions [95 % CI]": _thesis_rate(thesis.LMT_FAILURE[a])} for a in (*ACTION_COLUMNS, "all")]
     first = metrics.iloc[0]
     document.add(
         Paragraph(f"One tree for all five actions: {int(first['n_leaves'])} leaves, depth {int(first['max_depth'])}, "
                   f"fitted in {first['fit_seconds']:.1f} s. 'all' pools the five actions (R2 variance-weighted; the "
                   "thesis' 'all' R2 is the mean of the five) and replaces all five in closed loop."),
-        Table(pd.DataFrame(rows), "LMT on the test split, and in closed loop when it replaces the action"),
+        Table(pd.DataFrame(rows), f"LMT on the test split ({ERRORS_NOTE}), and in closed loop when it replaces the action"),
     )
     if not closed:
         document.add(Missing("LMT closed-loop rates", "dockxai evaluate"))
@@ -143,19 +163,19 @@ def ort_sections(document: Document, data: DataDir) -> None:
         reference = thesis.ORT_R2[action]
         for row in best.itertuples(index=False):
             depth = int(row.depth)
-            rows.append({"depth": depth, "lambda": f"{row.regression_lambda:g}", "leaves": int(row.n_leaves),
-                         "MAE": row.test_mae, "MSE": row.test_mse, "R2": row.test_r2,
-                         "thesis R2": reference[depth - 1] if depth <= len(reference) else np.nan,
+            rows.append({"depth": depth, "λ (lasso)": f"{row.regression_lambda:g}", "leaves": int(row.n_leaves),
+                         "MAE": row.test_mae, "MSE": row.test_mse, "R²": row.test_r2,
+                         "thesis R²": reference[depth - 1] if depth <= len(reference) else np.nan,
                          **_closed_loop_columns(closed.get(f"ort:{action}:{depth}")),
-                         **({"thesis collisions": _percent(thesis.ORT_F3_FAILURE[depth - 1])}
-                            if action == "f3" and depth <= 10 else {})})
-        document.add(Table(pd.DataFrame(rows),
-                           f"Best ORT per depth for {action}: test split, and in closed loop replacing {action}"))
-        curves = figures.depth_curves(best, closed, action, reference,
-                                      thesis.ORT_F3_FAILURE if action == "f3" else None,
-                                      data.report_figure(f"ort_{action}_depth"))
-        document.add(Figure(curves.name, f"ORT for {action}: test R2 and closed-loop collision rate (95 % band) "
-                                         "against depth, beside the thesis"))
+                         **({"thesis collisions [95 % CI]": _thesis_rate(thesis.ORT_F3_FAILURE[depth - 1])}
+                            if action == "f3" and depth <= len(thesis.ORT_F3_FAILURE) else {})})
+        document.add(Table(pd.DataFrame(rows), f"Best ORT per depth for {action}: test split ({ERRORS_NOTE}), and in "
+                                               f"closed loop replacing {action}"))
+        failures = thesis.ORT_F3_FAILURE if action == "f3" else None
+        curves = figures.depth_curves(best, closed, action, reference, failures, data.report_figure(f"ort_{action}_depth"))
+        document.add(interactive.depth_curves(best, closed, action, reference, failures, (Figure(
+            curves.name, f"ORT for {action}: test R2 and closed-loop collision rate (95 % band) against depth, "
+                         "beside the thesis"),)))
     available = {a: log for a, log in logs.items() if log is not None}
     if available:
         document.add(Figure(figures.fit_time(available, data.report_figure("ort_fit_time")).name,
@@ -177,9 +197,31 @@ def depth_one_tree_section(document: Document, data: DataDir) -> None:
                         "The depth-1 ORT for f3: its split and the linear model of each leaf"))
     leaves = np.flatnonzero(tree.children_left < 0)
     rows = [{"leaf": int(n), "samples": int(tree.n_node_samples[n]), "intercept": tree.intercept[n, 0],
-             **{s: tree.coef[n, 0, j] for j, s in enumerate(STATE_COLUMNS)}} for n in leaves]
-    document.add(Table(pd.DataFrame(rows), "Leaf coefficients of the depth-1 ORT for f3 (raw units)", digits=5),
+             **{_per_unit(s): tree.coef[n, 0, j] for j, s in enumerate(STATE_COLUMNS)}} for n in leaves]
+    document.add(Table(pd.DataFrame(rows), "Leaf coefficients of the depth-1 ORT for f3 (normalized f3 per raw unit "
+                                           "of each state)", digits=5),
                  Paragraph("Rules: " + " / ".join(export_text(model, feature_names=list(STATE_COLUMNS)).splitlines())))
+
+
+def _per_unit(state: str) -> str:
+    """A coefficient's column name with its unit: 'x_tilde (per m)', 'l (flag)'."""
+    from dockxai.explanation.results import unit_of
+
+    unit = unit_of(state)
+    return f"{state} (per {unit})" if unit else f"{state} (flag)"
+
+
+def tree_explorer_section(document: Document, data: DataDir) -> None:
+    document.add(Heading("Tree explorer: every fitted tree"))
+    trees = interactive.tree_models(data)
+    if not trees:
+        document.add(Missing("fitted trees", "dockxai fit-ort --action all --max-depth 10"))
+        return
+    document.add(Paragraph("Every fitted tree with linear leaves (the LMT, the ORTs of each action and depth, DAgger's "
+                           "trees): pick one, click a split to fold or unfold it, hover over or click a leaf for its "
+                           "linear model. Splits and coefficients are in raw units; the bar under a box is its share "
+                           "of the training samples. Nodes below depth 3 start folded."),
+                 interactive.tree_explorer(trees))
 
 
 def chosen_section(document: Document, data: DataDir) -> None:
@@ -192,8 +234,9 @@ def chosen_section(document: Document, data: DataDir) -> None:
     passed = bool(chosen["joint_passed"].iloc[0])
     table = pd.DataFrame({
         "action": chosen["action"], "single-action choice": chosen["single_depth"],
-        "its collisions alone": chosen["single_collision_rate"].map(lambda v: f"{100 * v:.1f} %"),
-        "its docked alone": chosen["single_docked_rate"].map(lambda v: f"{100 * v:.1f} %"),
+        "its collisions alone [95 % CI]": chosen["single_collision_rate"].map(lambda v: _counted(round(v * episodes),
+                                                                                                 episodes)),
+        "its docked alone [95 % CI]": chosen["single_docked_rate"].map(lambda v: _counted(round(v * episodes), episodes)),
         "joint choice": chosen["depth"], "thesis depth": chosen["action"].map(thesis.CHOSEN_DEPTHS)})
     document.add(
         Paragraph(f"The depths are chosen on {episodes} validation starts, apart from the evaluation starts on which "
@@ -212,7 +255,8 @@ def chosen_section(document: Document, data: DataDir) -> None:
                                               for r, a, d in zip(steps["round"], steps["action"], steps["depth"])],
             "depths f1 f2 f3 a1 a2": [" ".join(str(int(row[f"depth_{a}"])) for a in ACTION_COLUMNS)
                                        for _, row in steps.iterrows()],
-            "collisions": steps["collisions"], "docked": steps["dockings"],
+            "collisions [95 % CI]": [_counted(c, n) for c, n in zip(steps["collisions"], steps["episodes"])],
+            "docked [95 % CI]": [_counted(d, n) for d, n in zip(steps["dockings"], steps["episodes"])],
             "collisions - agent": [_difference(row, "collision") for _, row in steps.iterrows()],
             "docked - agent": [_difference(row, "docked") for _, row in steps.iterrows()],
             "passes": steps["passes"].map({True: "yes", False: "no"})})
@@ -227,8 +271,9 @@ def summary_section(document: Document, data: DataDir) -> None:
         document.add(Missing("offline and closed-loop results", "dockxai evaluate"))
         return
     pooled = offline[offline["action"] == "all"].set_index("model")
-    rows = [{"controller": "PPO agent", "MAE": np.nan, "MSE": np.nan, "R2": np.nan, **_closed_loop_columns(closed.get("agent")),
-             "thesis": f"collisions {_percent(thesis.SUMMARY['agent']['failure'])}"}]
+    rows = [{"controller": "PPO agent", "MAE": np.nan, "MSE": np.nan, "R²": np.nan, **_closed_loop_columns(closed.get("agent")),
+             "thesis MAE": np.nan, "thesis MSE": np.nan, "thesis R²": np.nan,
+             "thesis collisions [95 % CI]": _thesis_rate(thesis.SUMMARY["agent"]["failure"])}]
     controllers = [("lmt", "LMT (all actions)", "lmt", "lmt:all"),
                    ("ort-five", "five ORTs, jointly chosen depths", "five ORTs", "ort:all:chosen")]
     for model, name, key, configuration in controllers:
@@ -237,17 +282,19 @@ def summary_section(document: Document, data: DataDir) -> None:
             metrics = pooled.loc[model] if model in pooled.index else None
             rows.append({"controller": name, "MAE": np.nan if metrics is None else metrics["mae"],
                          "MSE": np.nan if metrics is None else metrics["mse"],
-                         "R2": np.nan if metrics is None else metrics["r2"],
+                         "R²": np.nan if metrics is None else metrics["r2"],
                          **_closed_loop_columns(closed.get(configuration)),
-                         "thesis": f"MAE {reference['mae']}, MSE {reference['mse']}, R2 {reference['r2']}, "
-                                   f"collisions {_percent(reference['failure'])}"})
+                         "thesis MAE": reference["mae"], "thesis MSE": reference["mse"], "thesis R²": reference["r2"],
+                         "thesis collisions [95 % CI]": _thesis_rate(reference["failure"])})
     uniform = sorted((n for n in closed if n.startswith("ort:all:") and n.split(":")[2].isdigit()),
                      key=lambda n: int(n.split(":")[2]))
     for name in uniform:
         rows.append({"controller": f"five ORTs of depth {name.split(':')[2]}", "MAE": np.nan, "MSE": np.nan,
-                     "R2": np.nan, **_closed_loop_columns(closed[name]), "thesis": ""})
+                     "R²": np.nan, **_closed_loop_columns(closed[name]), "thesis MAE": np.nan, "thesis MSE": np.nan,
+                     "thesis R²": np.nan, "thesis collisions [95 % CI]": "–"})
     document.add(Paragraph(CLOSED_LOOP_NOTE),
-                 Table(pd.DataFrame(rows), "Pooled test metrics over the five actions and closed-loop rates"))
+                 Table(pd.DataFrame(rows), f"Pooled test metrics over the five actions ({ERRORS_NOTE}) and closed-loop "
+                                           f"rates (thesis: {thesis.THESIS_EPISODES} episodes)"))
     nnrt = [name for name in closed if name.startswith("nnrt:")]
     if nnrt:
         document.add(Table(pd.DataFrame([{"configuration": n, **_closed_loop_columns(closed[n])} for n in nnrt]),
@@ -257,17 +304,20 @@ def summary_section(document: Document, data: DataDir) -> None:
 def nnrt_section(document: Document, data: DataDir) -> None:
     document.add(Heading("Near-optimal Nonlinear Regression Trees (thesis §4.4, Figure 4.22)"))
     found = False
+    closed = _closed_loop(data)
     for action in ACTION_COLUMNS:
         metrics = data.nnrt_metrics(action).read_if_present()
         if metrics is None:
             continue
         found = True
         best = metrics[metrics["chosen"]].sort_values("depth")
-        table = best[["depth", "regression_lambda", "test_mae", "test_mse", "test_r2", "fit_seconds"]].assign(
-            regression_lambda=best["regression_lambda"].map("{:g}".format))
-        caption = f"Best NNRT per depth for {action} (test split)"
+        table = pd.DataFrame([{
+            "depth": int(row.depth), "λ (ridge)": f"{row.regression_lambda:g}", "MAE": row.test_mae, "MSE": row.test_mse,
+            "R²": row.test_r2, "fit time (s)": f"{row.fit_seconds:.1f}", "epochs": int(row.epochs),
+            **_closed_loop_columns(closed.get(f"nnrt:{action}:{int(row.depth)}"))} for row in best.itertuples(index=False)])
+        caption = f"Best NNRT per depth for {action}: test split ({ERRORS_NOTE}), and in closed loop replacing {action}"
         if action == "f3":
-            caption += f"; the thesis' best: R2 {thesis.NNRT_F3['r2']}, MAE {thesis.NNRT_F3['mae']}"
+            caption += f"; the thesis' best: R² {thesis.NNRT_F3['r2']}, MAE {thesis.NNRT_F3['mae']}"
         document.add(Table(table, caption))
         loss = data.nnrt_loss(action).read_if_present()
         if loss is not None and len(loss):
@@ -283,21 +333,31 @@ def scenario_sections(document: Document, data: DataDir) -> None:
     if traces is None:
         document.add(Missing("scenario traces", "dockxai evaluate"))
         return
+    document.add(Paragraph("Each view links the trajectory to the decisions: move the slider (or play) and the hull, "
+                           "the states, the five actions of the controller and of the agent in the same state, and the "
+                           "leaf each tree is in follow, with the leaf's sum: its intercept plus each coefficient times the "
+                           "state's value (normalized action), then the action in physical units (kN, rad). Click an "
+                           "action panel to jump to that second."))
+    trees = interactive.tree_models(data)
+    chosen = data.chosen_depths.read_if_present()
+    chosen_depths = {} if chosen is None else dict(zip(chosen["action"], chosen["depth"].astype(int)))
     for name, trace in traces.groupby("configuration", sort=False):
         slug = name.replace(":", "_")
         outcome = ("collided" if trace["collided"].iloc[0]
                    else "docked" if trace["docked"].iloc[0] else "neither docked nor collided")
         document.add(Heading(f"{name}: {outcome} after {int(trace['t'].iloc[-1])} s", level=3))
-        document.add(Figure(figures.scenario_trajectory(trace, name, data.report_figure(f"scenario_{slug}_trajectory")).name,
-                            f"Trajectory ({name})"))
-        document.add(Figure(figures.scenario_actions(trace, name, data.report_figure(f"scenario_{slug}_actions")).name,
-                            f"Actions of the controller beside the agent's ({name})"))
-        document.add(Figure(figures.scenario_states(trace, name, data.report_figure(f"scenario_{slug}_states")).name,
-                            f"States ({name})"))
+        static = [Figure(figures.scenario_trajectory(trace, name, data.report_figure(f"scenario_{slug}_trajectory")).name,
+                         f"Trajectory ({name})"),
+                  Figure(figures.scenario_actions(trace, name, data.report_figure(f"scenario_{slug}_actions")).name,
+                         f"Actions of the controller beside the agent's ({name})"),
+                  Figure(figures.scenario_states(trace, name, data.report_figure(f"scenario_{slug}_states")).name,
+                         f"States ({name})")]
         importance = figures.scenario_importance(trace, name, data.report_figure(f"scenario_{slug}_importance"))
         if importance is not None:
-            document.add(Figure(importance.name,
-                                f"Feature importance of each tree-driven action (eq. 2.29; gaps: constant leaf) ({name})"))
+            static.append(Figure(importance.name,
+                                 f"Feature importance of each tree-driven action (eq. 2.29; gaps: constant leaf) ({name})"))
+        driven = interactive.configuration_trees(name, trees, chosen_depths)
+        document.add(interactive.scenario_view(name, trace.reset_index(drop=True), trees, driven, tuple(static)))
 
 
 def provenance_section(document: Document, data: DataDir) -> None:
@@ -329,6 +389,7 @@ def build_document(data: DataDir) -> Document:
     lmt_section(document, data)
     ort_sections(document, data)
     depth_one_tree_section(document, data)
+    tree_explorer_section(document, data)
     chosen_section(document, data)
     summary_section(document, data)
     nnrt_section(document, data)

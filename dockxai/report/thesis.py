@@ -5,6 +5,9 @@ They come from the thesis' own agent and data: a reference, not a target to matc
 
 from __future__ import annotations
 
+THESIS_EPISODES = 100
+"""Episodes behind each closed-loop rate of the thesis (its Tables 4.2, 4.4 and 4.10)."""
+
 DATASET_SPLIT = {"train": (193662, 0.7990), "validation": (11947, 0.0493), "test": (36775, 0.1517)}
 """Table 3.3: samples and fraction per split (242,384 samples in all)."""
 
