@@ -1,11 +1,18 @@
-"""The report builds from a tiny run of the whole pipeline, with every table and figure in it."""
+"""The report builds from a tiny run of the whole pipeline, with every table and figure in it; its
+HTML page is self-contained and works in a browser (headless Chromium, where installed)."""
 
 from __future__ import annotations
 
+import itertools
+import json
 import re
+import shutil
 from html.parser import HTMLParser
 
+import numpy as np
 import pytest
+
+from dockxai import ACTION_COLUMNS, STATE_COLUMNS
 
 SECTIONS = (
     "Dataset (thesis §3.3, Table 3.3, Figure 3.3)",
@@ -13,6 +20,7 @@ SECTIONS = (
     "Linear Model Tree (thesis §4.2, Table 4.2)",
     "Optimal Regression Trees (thesis §4.3, Tables 4.4–4.8)",
     "The depth-1 ORT for f3 (thesis Figure 4.12, Table 4.3)",
+    "Tree explorer: every fitted tree",
     "ORTs chosen to replace the whole agent (thesis Table 4.9)",
     "Summary (thesis Table 4.10)",
     "Near-optimal Nonlinear Regression Trees (thesis §4.4, Figure 4.22)",
@@ -86,3 +94,240 @@ def test_missing_inputs_are_named_with_their_command(tmp_path):
     assert "Run `dockxai collect --episodes 500` to make it" in text
     assert "Run `dockxai fit-ort --action f3 --max-depth 10` to make it" in text
     assert "Run `dockxai evaluate` to make it" in text
+
+
+def page_data(study) -> dict:
+    """The JSON data the page's scripts read."""
+    text = (study / "report" / "index.html").read_text()
+    found = re.search(r"<script type='application/json' id='dockxai-data'>(.*?)</script>", text, re.S)
+    assert found, "the page has no data script"
+    return json.loads(found.group(1))
+
+
+def test_markdown_is_the_plain_twin_with_units_and_consistent_percentages(tiny_study):
+    markdown = (tiny_study / "report" / "report.md").read_text()
+    assert "<div" not in markdown and "<script" not in markdown
+    assert "ort_f3_depth.png" in markdown  # the static twin of the interactive depth curves
+    for raw in ("test_r2", "fit_seconds", "regression_lambda"):
+        assert raw not in markdown, raw
+    rows = [line for line in markdown.splitlines() if line.startswith("| ")]
+    percentages = [p for line in rows for p in re.findall(r"(-?\d+(?:\.\d+)?) %", line.replace("95 %", ""))]
+    assert percentages and all(re.fullmatch(r"-?\d+\.\d", p) for p in percentages), percentages
+    nnrt = markdown[markdown.index("*Best NNRT per depth for f3"):].split("\n\n")[1]
+    assert "fit time (s)" in nnrt and "collisions [95 % CI]" in nnrt
+    assert re.search(r"\| 2\.0 % \[0\.6, 7\.0\] \|", markdown)  # the thesis' agent: 2 of 100 episodes
+
+
+def test_page_is_one_self_contained_file(tiny_study):
+    text = (tiny_study / "report" / "index.html").read_text()
+    assert not re.search(r"<(script|link|iframe)[^>]*(src|href)=", text)
+    assert text.count("* plotly.js v") == 1  # plotly's library once, however many figures
+    assert text.count("class=\"plotly-graph-div\"") >= 5 + 4  # five depth curves, a view per scenario
+    sources = re.findall(r"<img src='([^']+)'", text)
+    assert sources and all("/" not in s and ":" not in s for s in sources)  # files beside the page
+
+
+def test_explorer_lists_every_tree_as_the_model_files_hold_it(tiny_study):
+    from dockxai.layout import DataDir
+    from dockxai.trees import load_model
+
+    data = page_data(tiny_study)
+    refs = [r for r in DataDir(tiny_study).find_models() if r.kind != "nnrt"]
+    assert data["explorer"]["order"] == [r.label for r in refs]
+    assert {"lmt", "ort:f3:1", "ort:a2:2"} <= set(data["explorer"]["order"])
+    for ref in refs:
+        tree, shown = load_model(ref.path).raw_tree(), data["trees"][ref.label]
+        np.testing.assert_array_equal(shown["left"], tree.children_left)
+        np.testing.assert_array_equal(shown["feature"], tree.feature)
+        np.testing.assert_array_equal(shown["samples"], tree.n_node_samples)
+        inner = tree.children_left >= 0
+        np.testing.assert_allclose(np.array(shown["threshold"], dtype=float)[inner], tree.threshold[inner], rtol=1e-5)
+        for node in np.flatnonzero(~inner):
+            model = np.array(shown["model"][node])
+            np.testing.assert_allclose(model[:, 0], tree.intercept[node], rtol=1e-5, atol=1e-12)
+            np.testing.assert_allclose(model[:, 1:], tree.coef[node], rtol=1e-5, atol=1e-12)
+
+
+def _route(shown: dict, state) -> int:
+    """The leaf a state falls in, walking the page's node arrays by hand."""
+    node = 0
+    while shown["left"][node] >= 0:
+        node = shown["left"][node] if state[shown["feature"][node]] <= shown["threshold"][node] else shown["right"][node]
+    return node
+
+
+def test_each_scenario_shows_the_leaf_that_gave_the_action(tiny_study):
+    from dockxai.simulation.vessel import physical_actions
+
+    data = page_data(tiny_study)
+    scenarios = data["scenarios"]
+    assert {"agent", "lmt:all", "ort:all:chosen"} <= set(scenarios)
+    assert not scenarios["agent"]["trees"] and set(scenarios["lmt:all"]["trees"]) == set(ACTION_COLUMNS)
+    for name, scenario in scenarios.items():
+        states = np.array(scenario["states"], dtype=float)
+        assert states.shape == (len(scenario["t"]), len(STATE_COLUMNS))
+        for action, driven in scenario["trees"].items():
+            shown, column = data["trees"][driven["tree"]], driven["output"]
+            assert driven["leaf"] == [_route(shown, state) for state in states], (name, action)
+            model = np.array([shown["model"][leaf][column] for leaf in driven["leaf"]])
+            normalized = np.clip(model[:, 0] + (model[:, 1:] * states).sum(axis=1), -1, 1)
+            expected = np.full((len(states), len(ACTION_COLUMNS)), np.nan)
+            expected[:, ACTION_COLUMNS.index(action)] = normalized
+            acted = np.array(scenario["controller"][action][:-1], dtype=float)  # the last state takes no action
+            np.testing.assert_allclose(physical_actions(expected)[:-1, ACTION_COLUMNS.index(action)], acted,
+                                       rtol=1e-3, atol=1e-3, err_msg=f"{name} {action}")
+
+
+def test_configurations_name_the_trees_that_drive_them(tiny_study):
+    from dockxai.layout import DataDir
+    from dockxai.report.interactive import configuration_trees, tree_models
+
+    trees = tree_models(DataDir(tiny_study))
+    assert configuration_trees("agent", trees) == {}
+    assert configuration_trees("lmt:all", trees) == {a: ("lmt", k) for k, a in enumerate(ACTION_COLUMNS)}
+    assert configuration_trees("lmt:a1", trees) == {"a1": ("lmt", 3)}
+    assert configuration_trees("ort:f3:2", trees) == {"f3": ("ort:f3:2", 0)}
+    assert configuration_trees("ort:all:1", trees) == {a: (f"ort:{a}:1", 0) for a in ACTION_COLUMNS}
+    assert configuration_trees("ort:all:chosen", trees, {"f1": 2, "f3": 1}) == {"f1": ("ort:f1:2", 0),
+                                                                               "f3": ("ort:f3:1", 0)}
+    assert configuration_trees("ort:f3:9", trees) == {}  # not fitted
+    assert configuration_trees("nnrt:f3:1", trees) == {}  # no tree with axis splits and linear leaves
+    assert configuration_trees("someone:else", trees) == {}
+
+
+def _tree(children: dict[int, tuple[int, int]], n_nodes: int, seed: int = 0):
+    """A tree of `n_nodes` whose inner nodes are `children`, every leaf linear in all nine states."""
+    from dockxai.trees.structure import TreeArrays
+
+    rng = np.random.default_rng(seed)
+    left = np.full(n_nodes, -1)
+    right = np.full(n_nodes, -1)
+    for node, (a, b) in children.items():
+        left[node], right[node] = a, b
+    inner = left >= 0
+    samples = np.zeros(n_nodes, dtype=np.int64)
+    for node in reversed(range(n_nodes)):  # children have larger ids
+        samples[node] = samples[left[node]] + samples[right[node]] if inner[node] else rng.integers(50, 5000)
+    return TreeArrays(left, right, np.where(inner, rng.integers(0, 9, n_nodes), -1),
+                      np.where(inner, rng.normal(0, 80, n_nodes), np.nan),
+                      np.where(inner[:, None], 0.0, rng.normal(0, 1, (n_nodes, 1))),
+                      np.where(inner[:, None, None], 0.0, rng.normal(0, 0.05, (n_nodes, 1, 9))), samples)
+
+
+FULL_DEPTH_3 = ({n: (2 * n + 1, 2 * n + 2) for n in range(7)}, 15)
+LOPSIDED_DEPTH_3 = ({0: (1, 2), 1: (3, 4), 3: (5, 6), 2: (7, 8), 8: (9, 10)}, 11)
+
+
+@pytest.mark.parametrize("shape", [FULL_DEPTH_3, LOPSIDED_DEPTH_3], ids=["full", "lopsided"])
+def test_tree_drawing_boxes_neither_overlap_nor_leave_the_figure(shape):
+    from dockxai import figures
+
+    tree = _tree(*shape)
+    assert tree.max_depth == 3
+    figure = figures.tree_figure(tree, list(STATE_COLUMNS))
+    figure.canvas.draw()
+    renderer = figure.canvas.get_renderer()
+    boxes = [text.get_bbox_patch().get_window_extent(renderer) for text in figure.axes[0].texts
+             if text.get_bbox_patch() is not None]
+    assert len(boxes) == tree.n_nodes
+    for first, second in itertools.combinations(boxes, 2):
+        assert not first.overlaps(second), (first, second)
+    page = figure.bbox
+    assert all(page.x0 <= b.x0 and b.x1 <= page.x1 and page.y0 <= b.y0 and b.y1 <= page.y1 for b in boxes)
+    leaves = [text for text in figure.axes[0].texts if text.get_text().startswith("leaf ")]
+    assert len(leaves) == tree.n_leaves and all(text.get_text().count("x_tilde") == 1 for text in leaves)
+    figures.plt.close(figure)
+
+
+def test_interactive_blocks_fall_back_in_markdown_and_share_one_copy_of_each_script():
+    from dockxai.report.document import Document, Figure, Interactive, Paragraph, to_html, to_markdown
+
+    document = Document("t")
+    document.add(Paragraph("plain"),
+                 Interactive("<div id='one'></div>", (Figure("one.png", "first"),), ("plotly",), {"trees": {"a": 1}}),
+                 Interactive("<div id='two'></div>", (Paragraph("second"),), ("plotly", "explorer"),
+                             {"trees": {"b": 2}}, fold_fallback=True))
+    markdown, page = to_markdown(document), to_html(document)
+    assert "![first](one.png)" in markdown and "second" in markdown and "<div" not in markdown
+    assert "<div id='one'></div>" in page and "one.png" not in page  # a fallback is shown only when folded in
+    assert "<details class='static'>" in page and page.count("* plotly.js v") == 1
+    assert page.count("class='tree-explorer'") == 0 and page.count("TreeExplorer.prototype.render") == 1
+    assert '{"trees":{"a":1,"b":2}}' in page
+    with pytest.raises(ValueError, match="unknown page scripts"):
+        to_html(Document("t", [Interactive("", scripts=("d3",))]))
+
+
+def _browser():
+    """A headless Chromium driven by selenium that logs the console and every request, or a skip."""
+    chromium = next((shutil.which(n) for n in ("chromium", "chromium-browser", "google-chrome") if shutil.which(n)), None)
+    chromedriver = shutil.which("chromedriver")
+    if chromium is None or chromedriver is None:
+        pytest.skip("Chromium or chromedriver is not installed (apt-get install chromium chromium-driver)")
+    webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is not installed (pip install selenium)")
+    from selenium.webdriver.chrome.service import Service
+
+    options = webdriver.ChromeOptions()
+    options.binary_location = chromium
+    # Every host name resolves to nothing: a request to the network could only fail, and the
+    # performance log below still records that it was sent.
+    for argument in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                     "--window-size=1400,1000", "--host-resolver-rules=MAP * ~NOTFOUND"):
+        options.add_argument(argument)
+    options.set_capability("goog:loggingPrefs", {"browser": "ALL", "performance": "ALL"})
+    return webdriver.Chrome(service=Service(chromedriver), options=options)
+
+
+def test_the_page_works_offline_in_headless_chromium(tiny_study):
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.common.keys import Keys
+    from selenium.webdriver.support.ui import Select
+
+    page = (tiny_study / "report" / "index.html").resolve()
+    driver = _browser()
+    try:
+        driver.get(page.as_uri())
+        errors = [entry for entry in driver.get_log("browser") if entry["level"] == "SEVERE"]
+        assert not errors, errors
+
+        explorer = driver.find_element(By.ID, "tree-explorer")
+        Select(explorer.find_element(By.CSS_SELECTOR, ".te-kind")).select_by_value("lmt")
+        visible = lambda: len(explorer.find_elements(By.CSS_SELECTOR, ".te-node"))  # noqa: E731
+        root = lambda: explorer.find_element(By.CSS_SELECTOR, ".te-node[data-node='0']")  # noqa: E731
+        unfolded = visible()
+        assert unfolded > 1
+        root().click()  # folds the whole tree into its root
+        assert visible() == 1 and "folded" in root().get_attribute("class")
+        root().click()  # and unfolds it again
+        assert visible() == unfolded and "folded" not in root().get_attribute("class")
+        action = Select(explorer.find_element(By.CSS_SELECTOR, ".te-action")).first_selected_option.text
+        explorer.find_elements(By.CSS_SELECTOR, ".te-node.leaf")[0].click()
+        assert explorer.find_element(By.CSS_SELECTOR, ".te-equation").text.startswith(f"{action} = ")
+
+        view = driver.find_element(By.CSS_SELECTOR, ".scenario-view[data-scenario='lmt:all']")
+        hull = view.find_element(By.CSS_SELECTOR, ".sc-hull")
+        slider = view.find_element(By.CSS_SELECTOR, ".sc-slider")
+        driver.execute_script("arguments[0].scrollIntoView({block: 'center'})", slider)
+        start = hull.get_attribute("points")
+        slider.send_keys(Keys.END)
+        assert hull.get_attribute("points") != start
+        last = int(slider.get_attribute("max"))
+        assert view.find_element(By.CSS_SELECTOR, ".sc-time").text.startswith(f"t = {last} s")
+        plot = view.get_attribute("data-plot")
+        assert driver.execute_script(f"return document.getElementById('{plot}').layout.shapes[4].x0") == last
+        assert "leaf" in view.find_element(By.CSS_SELECTOR, ".sc-leaf-title").text
+
+        from io import BytesIO
+
+        from PIL import Image
+
+        shot = np.asarray(Image.open(BytesIO(driver.get_screenshot_as_png())).convert("L"), dtype=float)
+        assert shot.std() > 20, "the screenshot is blank"
+        requests = [json.loads(entry["message"])["message"] for entry in driver.get_log("performance")]
+        urls = {m["params"]["request"]["url"] for m in requests if m["method"] == "Network.requestWillBeSent"}
+        assert page.as_uri() in urls  # the log does record requests
+        leaving = sorted(u for u in urls if not u.startswith(("file:", "data:", "blob:", "about:")))
+        assert not leaving, leaving
+        errors = [entry for entry in driver.get_log("browser") if entry["level"] == "SEVERE"]
+        assert not errors, errors
+    finally:
+        driver.quit()

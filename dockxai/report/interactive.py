@@ -11,6 +11,7 @@ poses, states, both actions and the leaf each tree is in at each second).
 from __future__ import annotations
 
 import html
+import json
 import math
 import re
 from dataclasses import dataclass
@@ -61,6 +62,19 @@ class LoadedTree:
     """The action each output column predicts."""
 
 
+TREE_FILE_KINDS = ("lmt", "ort")
+"""Kinds of model file (`dockxai.trees` registry) whose estimator is a tree with axis splits and
+linear leaves (`raw_tree()`); files of other kinds (NNRT) are not loaded, which keeps torch out."""
+
+
+def _file_kind(path) -> str | None:
+    """The `kind` a model file says it holds (None if it cannot be read: loading it names the problem)."""
+    try:
+        return json.loads(path.read_text()).get("kind")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
 def tree_models(data: DataDir) -> dict[str, LoadedTree]:
     """Every fitted model of `data` that is a tree with linear leaves (LMT, ORT, DAgger trees...), by
     label; models without such a tree (NNRT) are left out. Loaded through `ModelLibrary`, which checks
@@ -70,6 +84,8 @@ def tree_models(data: DataDir) -> dict[str, LoadedTree]:
     library = ModelLibrary(data)
     trees: dict[str, LoadedTree] = {}
     for ref in library.refs:
+        if _file_kind(ref.path) not in (*TREE_FILE_KINDS, None):
+            continue
         model = library.get(ref.kind, ref.action or ACTION_COLUMNS[0], ref.depth)
         tree = raw_tree(model.estimator)
         if not isinstance(tree, TreeArrays):
