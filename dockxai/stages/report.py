@@ -1,8 +1,10 @@
 """`dockxai report`: tables and figures of the whole study, from the stage outputs only.
 
-Writes `report/index.html` and `report/report.md` with PNG figures beside them in the data
-directory (see `dockxai.report.build`). Nothing is refitted: every number comes from a file a
-stage wrote, and a section whose inputs are missing says which command makes them.
+Writes `report/index.html`, one self-contained page to explore (a tree explorer, linked scenario
+views, plotly figures; every script inlined, no network request), and `report/report.md`, its plain
+Markdown twin, with PNG figures beside them in the data directory (see `dockxai.report.build`).
+Nothing is refitted: every number comes from a file a stage wrote, and a section whose inputs are
+missing says which command makes them.
 """
 
 from __future__ import annotations
