@@ -122,7 +122,7 @@ def test_page_is_one_self_contained_file(tiny_study):
     text = (tiny_study / "report" / "index.html").read_text()
     assert not re.search(r"<(script|link|iframe)[^>]*(src|href)=", text)
     assert text.count("* plotly.js v") == 1  # plotly's library once, however many figures
-    assert text.count("class=\"plotly-graph-div\"") >= 5 + 4  # five depth curves, a view per scenario
+    assert text.count("<div class='plotly-lazy'") >= 5 + 4  # five depth curves, a view per scenario
     sources = re.findall(r"<img src='([^']+)'", text)
     assert sources and all("/" not in s and ":" not in s for s in sources)  # files beside the page
 
@@ -252,6 +252,7 @@ def test_interactive_blocks_fall_back_in_markdown_and_share_one_copy_of_each_scr
     assert "<div id='one'></div>" in page and "one.png" not in page  # a fallback is shown only when folded in
     assert "<details class='static'>" in page and page.count("* plotly.js v") == 1
     assert page.count("class='tree-explorer'") == 0 and page.count("TreeExplorer.prototype.render") == 1
+    assert page.count("script.plotly-figure[data-for=") == 1  # the script drawing plotly's figures, once too
     assert '{"trees":{"a":1,"b":2}}' in page
     with pytest.raises(ValueError, match="unknown page scripts"):
         to_html(Document("t", [Interactive("", scripts=("d3",))]))
@@ -280,7 +281,7 @@ def _browser():
 def test_the_page_works_offline_in_headless_chromium(tiny_study):
     from selenium.webdriver.common.by import By
     from selenium.webdriver.common.keys import Keys
-    from selenium.webdriver.support.ui import Select
+    from selenium.webdriver.support.ui import Select, WebDriverWait
 
     page = (tiny_study / "report" / "index.html").resolve()
     driver = _browser()
@@ -303,17 +304,24 @@ def test_the_page_works_offline_in_headless_chromium(tiny_study):
         explorer.find_elements(By.CSS_SELECTOR, ".te-node.leaf")[0].click()
         assert explorer.find_element(By.CSS_SELECTOR, ".te-equation").text.startswith(f"{action} = ")
 
+        curves = driver.find_element(By.ID, "depth-curves-f3")  # plotly draws a figure as it nears the screen
+        driver.execute_script("arguments[0].scrollIntoView({block: 'center'})", curves)
+        drawn = WebDriverWait(driver, 30).until(lambda _: curves.get_attribute("data-drawn") == "yes")
+        assert drawn and curves.find_elements(By.CSS_SELECTOR, ".scatterlayer .trace")
+
         view = driver.find_element(By.CSS_SELECTOR, ".scenario-view[data-scenario='lmt:all']")
         hull = view.find_element(By.CSS_SELECTOR, ".sc-hull")
         slider = view.find_element(By.CSS_SELECTOR, ".sc-slider")
+        actions = driver.find_element(By.ID, view.get_attribute("data-plot"))
+        driver.execute_script("arguments[0].scrollIntoView({block: 'center'})", actions)
+        WebDriverWait(driver, 30).until(lambda _: actions.get_attribute("data-drawn") == "yes")
         driver.execute_script("arguments[0].scrollIntoView({block: 'center'})", slider)
         start = hull.get_attribute("points")
         slider.send_keys(Keys.END)
         assert hull.get_attribute("points") != start
         last = int(slider.get_attribute("max"))
         assert view.find_element(By.CSS_SELECTOR, ".sc-time").text.startswith(f"t = {last} s")
-        plot = view.get_attribute("data-plot")
-        assert driver.execute_script(f"return document.getElementById('{plot}').layout.shapes[4].x0") == last
+        assert driver.execute_script("return arguments[0].layout.shapes.map(s => s.x0)", actions) == [last] * 5
         assert "leaf" in view.find_element(By.CSS_SELECTOR, ".sc-leaf-title").text
 
         from io import BytesIO

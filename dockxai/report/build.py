@@ -39,11 +39,14 @@ def _counted(successes: int, trials: int) -> str:
     return f"{100 * successes / trials:.1f} % [{100 * low:.1f}, {100 * high:.1f}]"
 
 
+def _measured(rate: float, trials: int) -> str:
+    """A rate measured over `trials` episodes, as `_counted` shows it."""
+    return "–" if _missing(rate) else _counted(round(rate * trials), trials)
+
+
 def _thesis_rate(value: float | None) -> str:
     """A rate of the thesis, measured over its THESIS_EPISODES episodes, with the Wilson interval of that count."""
-    if _missing(value):
-        return "–"
-    return _counted(round(value * thesis.THESIS_EPISODES), thesis.THESIS_EPISODES)
+    return _measured(value, thesis.THESIS_EPISODES)
 
 
 def _rate(row, what: str) -> str:
@@ -234,9 +237,8 @@ def chosen_section(document: Document, data: DataDir) -> None:
     passed = bool(chosen["joint_passed"].iloc[0])
     table = pd.DataFrame({
         "action": chosen["action"], "single-action choice": chosen["single_depth"],
-        "its collisions alone [95 % CI]": chosen["single_collision_rate"].map(lambda v: _counted(round(v * episodes),
-                                                                                                 episodes)),
-        "its docked alone [95 % CI]": chosen["single_docked_rate"].map(lambda v: _counted(round(v * episodes), episodes)),
+        "its collisions alone [95 % CI]": chosen["single_collision_rate"].map(lambda v: _measured(v, episodes)),
+        "its docked alone [95 % CI]": chosen["single_docked_rate"].map(lambda v: _measured(v, episodes)),
         "joint choice": chosen["depth"], "thesis depth": chosen["action"].map(thesis.CHOSEN_DEPTHS)})
     document.add(
         Paragraph(f"The depths are chosen on {episodes} validation starts, apart from the evaluation starts on which "

@@ -128,21 +128,26 @@ def _plotly() -> str:
     return plotly.offline.get_plotlyjs()
 
 
+def _nothing() -> str:
+    return ""
+
+
 @dataclass(frozen=True)
 class PageScript:
-    """A script inlined once in the page's head (`head`) or at the end of its body, with its style."""
+    """What one page script inlines, once: code in the head, code at the end of the body, style."""
 
-    source: Callable[[], str]
-    style: Callable[[], str] = lambda: ""
-    head: bool = False
+    head: Callable[[], str] = _nothing
+    body: Callable[[], str] = _nothing
+    style: Callable[[], str] = _nothing
 
 
 PAGE_SCRIPTS: dict[str, PageScript] = {
-    "plotly": PageScript(_plotly, head=True),
-    "explorer": PageScript(lambda: _asset("explorer.js"), lambda: _asset("explorer.css")),
+    "plotly": PageScript(head=_plotly, body=lambda: _asset("plots.js")),
+    "explorer": PageScript(body=lambda: _asset("explorer.js"), style=lambda: _asset("explorer.css")),
 }
-"""Scripts an Interactive block may name, by name; plotly's figures are drawn as the page is read,
-so its library goes in the head; the explorer's script runs once the page is there."""
+"""Scripts an Interactive block may name, by name. plotly's library goes in the head and
+`assets/plots.js` draws each figure (`dockxai.report.interactive.plotly_html`) as it nears the
+screen; the explorer's script builds the tree explorer and the scenario views once the page is there."""
 
 
 _STYLE = """
@@ -227,7 +232,7 @@ def to_html(document: Document) -> str:
         raise ValueError(f"unknown page scripts {unknown}; known: {sorted(PAGE_SCRIPTS)}")
     scripts = [PAGE_SCRIPTS[s] for s in needed]
     styles = "".join(script.style() for script in scripts)
-    head = "".join(_inline_script(script.source()) for script in scripts if script.head)
+    head = "".join(_inline_script(code) for script in scripts if (code := script.head()))
     contents = "".join(f"<a class='level-{b.level}' href='#{anchors[id(b)]}'>{html.escape(b.text)}</a>"
                        for b in document.blocks if isinstance(b, Heading) and b.level <= 3)
     parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{html.escape(document.title)}</title>",
@@ -240,6 +245,6 @@ def to_html(document: Document) -> str:
     if data:
         text = json.dumps(data, separators=(",", ":"), allow_nan=False).replace("</", "<\\/")
         parts.append(f"<script type='application/json' id='dockxai-data'>{text}</script>")
-    parts += [_inline_script(script.source()) for script in scripts if not script.head]
+    parts += [_inline_script(code) for script in scripts if (code := script.body())]
     parts.append("</body></html>")
     return "\n".join(parts)

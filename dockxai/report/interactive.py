@@ -14,6 +14,7 @@ import html
 import json
 import math
 import re
+from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
@@ -127,8 +128,8 @@ def meta_payload() -> dict:
 def tree_explorer(trees: dict[str, LoadedTree]) -> Interactive:
     """The explorer of every tree: pick a model, an action and a depth; fold and unfold nodes."""
     payloads = {label: tree_payload(loaded) for label, loaded in trees.items()}
-    described = ", ".join(f"{KIND_LABELS.get(kind, kind)} ({count})" for kind, count in
-                          pd.Series([t.ref.kind for t in trees.values()]).value_counts(sort=False).items())
+    counts = Counter(t.ref.kind for t in trees.values())
+    described = ", ".join(f"{KIND_LABELS.get(kind, kind)} ({count})" for kind, count in counts.items())
     page = f"""<div class='tree-explorer' id='{EXPLORER_ID}'>
 <div class='te-controls'>
 <label>Model <select class='te-kind'></select></label>
@@ -197,11 +198,17 @@ def scenario_payload(name: str, trace: pd.DataFrame, trees: dict[str, LoadedTree
     }
 
 
+PLOT_CONFIG = {"displaylogo": False, "responsive": True}
+"""plotly's options for every figure of the page."""
+
+
 def plotly_html(figure, div_id: str) -> str:
-    """A plotly figure as a div and the call that draws it; the library itself is inlined once per page."""
-    return figure.to_html(include_plotlyjs=False, full_html=False, div_id=div_id,
-                          default_height=f"{figure.layout.height or 450}px",
-                          config={"displaylogo": False, "responsive": True})
+    """A plotly figure as an empty div of its height and its JSON beside it; `assets/plots.js` draws
+    it (with the library inlined once per page) when it nears the screen, so a long page opens fast."""
+    height = figure.layout.height or 450
+    spec = figure.to_json().replace("</", "<\\/")
+    return (f"<div class='plotly-lazy' id='{div_id}' style='height:{height}px; width:100%;'></div>"
+            f"<script type='application/json' class='plotly-figure' data-for='{div_id}'>{spec}</script>")
 
 
 def _action_figure(name: str, payload: dict):

@@ -5,7 +5,7 @@
  *   trees      label -> flat node arrays in raw units and each leaf's [intercept, coefficients] per output;
  *   explorer   {order: [labels]};
  *   scenarios  name -> per second: pose, states, both actions (physical units), each tree's leaf.
- * Draws SVG itself; no library but plotly (for the action panels), no network request.
+ * Draws SVG itself; plotly (inlined in the page, drawn by plots.js) shows the action panels; no network request.
  */
 (function () {
   "use strict";
@@ -390,12 +390,18 @@
         self.slider.value = k; self.set(k);
       }, 60);
     });
-    if (this.plot && this.plot.on) {
-      this.plot.on("plotly_click", function (event) {
+    var linked = function () {  // once plotly has drawn the action panels (plots.js draws them near the screen)
+      self.plot.on("plotly_click", function (event) {
         if (!event.points.length) { return; }
         var k = self.s.t.indexOf(Math.round(event.points[0].x));
         if (k >= 0) { self.slider.value = k; self.set(k); }
       });
+      self.set(Number(self.slider.value));
+    };
+    if (this.plot) {
+      if (this.plot.getAttribute("data-drawn") === "yes") { linked(); } else {
+        this.plot.addEventListener("dockxai:plotted", linked);
+      }
     }
     this.set(0);
   }
@@ -531,7 +537,7 @@
       }
     });
     Object.keys(s.trees).forEach(function (action) { self.showLeaf(action, k, state); });
-    if (this.plot && window.Plotly && this.plot.layout) {
+    if (this.plot && window.Plotly && this.plot.getAttribute("data-drawn") === "yes") {
       var update = {};
       (this.plot.layout.shapes || []).forEach(function (shape, i) {
         update["shapes[" + i + "].x0"] = s.t[k]; update["shapes[" + i + "].x1"] = s.t[k];
