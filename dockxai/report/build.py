@@ -17,7 +17,7 @@ from dockxai.layout import DataDir
 from dockxai.report import interactive, thesis
 from dockxai.report.document import Document, Figure, Heading, Missing, Paragraph, Table
 
-ERRORS_NOTE = "MAE, MSE and R² of the normalized action ([-1, 1]) on the test split"
+ERRORS_NOTE = "MAE, MSE and R² of the normalized action in [-1, 1]"
 
 
 def _missing(value) -> bool:
