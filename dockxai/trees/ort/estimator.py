@@ -24,9 +24,10 @@ leaf, and of a node whose children are leaves, are screened by a lower bound of 
 lasso objective (from lasso duality, tight for small lambda); only the candidates whose bound
 beats the best lasso value found so far get a lasso fit. The search first converges with those
 splits among the bin edges, then runs again from its tree with them over every distinct training
-value (the bins' interiors bounded and scanned the same way), so each such split is exact. Splits of a node with deeper subtrees are screened with the subtrees' leaf
-models held fixed (an upper bound of the refit objective), and the best candidate is refit
-exactly, routing anew only the rows that change sides and refitting only the leaves they change.
+value (the bins' interiors bounded and scanned the same way), so each such split is exact.
+Splits of a node with deeper subtrees are screened with the subtrees' leaf models held fixed
+(an upper bound of the refit objective), and the best candidate is refit exactly, routing anew
+only the rows that change sides and refitting only the leaves they change.
 
 With `cp="auto"` the complexity parameter is tuned as in the thesis: each restart searches with
 cp = 0, its tree is cost-complexity pruned, every tree of every pruning sequence is scored on the
