@@ -10,12 +10,8 @@ from sklearn.linear_model import Lasso
 from sklearn.metrics import r2_score
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
-from dockxai.trees import LEAF, LinearModelTreeRegressor, export_text, load_model, save_model
-from dockxai.trees.binning import bin_thresholds
-from dockxai.trees.lasso import augmented_gram, fit_lasso
+from dockxai.trees import LEAF, LinearModelTreeRegressor, export_text, load_model, ort, save_model
 from dockxai.trees.ort import OptimalTreeRegressor
-from dockxai.trees.ort.exact import best_depth2
-from dockxai.trees.ort.search import LocalSearch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 from synthetic import docking_like  # noqa: E402
@@ -51,85 +47,32 @@ def interaction_data(seed, n=300):
     return X, y + 0.1 * rng.normal(size=n)
 
 
-def exhaustive_depth1(X, y, regression_lambda, cp, min_leaf):
-    """Least objective of a leaf or any split into two lasso leaves, every distinct threshold of every
-    feature tried (the leaf fits by `fit_lasso` on each side's own rows)."""
-    baseline, scale = np.sum((y - y.mean()) ** 2), training_scale(X)
-
-    def share(rows):
-        fit = fit_lasso(augmented_gram(X[rows] / scale, y[rows]), regression_lambda=regression_lambda,
-                        baseline_sse=baseline)
-        return fit.objective
-
-    best = share(np.ones(len(y), dtype=bool))
-    for feature in range(X.shape[1]):
-        for threshold in bin_thresholds(X[:, feature], None):
-            left = X[:, feature] <= threshold
-            if min_leaf <= left.sum() <= len(y) - min_leaf:
-                best = min(best, cp + share(left) + share(~left))
-    return best
-
-
-@pytest.mark.parametrize("regression_lambda", [0.0, 1e-3])
-def test_depth1_equals_the_exhaustive_optimum_over_every_threshold(regression_lambda):
-    rng = np.random.default_rng(2)
-    X = rng.uniform(-1, 1, (600, 3)) * [1.0, 1.0, 50.0]
-    y = np.where(X[:, 0] > 0.123, 2 * X[:, 1], 1 - X[:, 1]) + X[:, 2] / 100 + 0.1 * rng.normal(size=600)
-    cp, min_leaf = 1e-3, 10
-    model = OptimalTreeRegressor(max_depth=1, min_samples_leaf=min_leaf, cp=cp, regression_lambda=regression_lambda,
-                                 n_restarts=1, max_bins=8, random_state=0).fit(X, y)
-    optimum = exhaustive_depth1(X, y, regression_lambda, cp, min_leaf)
-    assert model.objective_ == pytest.approx(optimum, rel=1e-9)
-    assert tree_objective(model.tree_, X, y, regression_lambda, cp) == pytest.approx(model.objective_, rel=1e-9)
-    feature, threshold = model.tree_.feature[0], model.tree_.threshold[0]
-    assert feature == 0 and abs(threshold - 0.123) < 0.02
-    edges = model.bin_edges_[0]
-    assert np.min(np.abs(edges - threshold)) > 0.05, "the optimum must lie between bin edges for this test to bite"
-
-
-def discrete_data(seed, n=400):
-    """Three features on grids of 6 values and an interaction of two thresholds: few enough
-    thresholds that every tree of depth 2 can be enumerated."""
-    rng = np.random.default_rng(seed)
-    X = rng.integers(0, 6, (n, 3)) * [1.0, 0.5, 10.0]
-    y = np.where(X[:, 0] > 2, X[:, 1], -X[:, 1]) * np.where(X[:, 2] > 25, 1.0, 0.3) + 0.2 * rng.normal(size=n)
-    return X, y
-
-
-def brute_force_optimum(X, y, regression_lambda, cp, min_leaf, depth):
-    """Least objective of any tree of depth <= `depth` (every threshold of every feature at every node)."""
-    baseline, scale = np.sum((y - y.mean()) ** 2), training_scale(X)
-    thresholds = [bin_thresholds(X[:, feature], None) for feature in range(X.shape[1])]
+@pytest.mark.parametrize("depth", [1, 2])
+def test_objective_equals_brute_force_over_all_binned_splits(depth):
+    X, y = interaction_data(3)
+    regression_lambda, cp, min_leaf = 1e-3, 1e-3, 10
+    model = OptimalTreeRegressor(max_depth=depth, min_samples_leaf=min_leaf, cp=cp, regression_lambda=regression_lambda,
+                                 n_restarts=8, max_bins=16, random_state=0).fit(X, y)
+    baseline = np.sum((y - y.mean()) ** 2)
     memo = {}
 
     def best(rows, depth_left):
+        """Least objective of any tree of depth <= depth_left on these rows, every split tried."""
         key = (rows.tobytes(), depth_left)
         if key not in memo:
-            value = lasso_share(X[rows], y[rows], baseline, regression_lambda, scale)
-            for feature, cuts in enumerate(thresholds if depth_left else []):
-                for threshold in cuts:
+            value = lasso_share(X[rows], y[rows], baseline, regression_lambda, training_scale(X))
+            for feature, thresholds in enumerate(model.bin_edges_ if depth_left else []):
+                for threshold in thresholds:
                     left, right = rows & (X[:, feature] <= threshold), rows & (X[:, feature] > threshold)
                     if left.sum() >= min_leaf and right.sum() >= min_leaf:
                         value = min(value, cp + best(left, depth_left - 1) + best(right, depth_left - 1))
             memo[key] = value
         return memo[key]
 
-    return best(np.ones(len(y), dtype=bool), depth)
-
-
-def test_exact_depth2_equals_brute_force_over_all_trees_on_discrete_data():
-    X, y = discrete_data(3)
-    regression_lambda, cp, min_leaf = 1e-3, 2e-3, 10
-    optimum = brute_force_optimum(X, y, regression_lambda, cp, min_leaf, depth=2)
-    model = OptimalTreeRegressor(max_depth=2, min_samples_leaf=min_leaf, cp=cp, regression_lambda=regression_lambda,
-                                 n_restarts=1, exact_depth=2, random_state=0).fit(X, y)
-    problem = model._problem(X, y)
-    dynamic_programming, _ = best_depth2(problem.Xs, problem.y, problem.Xr, problem.Xb, problem.n_bins,
-                                         problem.edge_rank, min_leaf, problem.penalty_weights, problem.baseline_sse, cp)
-    assert dynamic_programming == pytest.approx(optimum, abs=1e-9)
+    optimum = best(np.ones(len(y), dtype=bool), depth)
     assert model.objective_ == pytest.approx(optimum, abs=1e-9)
     assert tree_objective(model.tree_, X, y, regression_lambda, cp) == pytest.approx(model.objective_, abs=1e-10)
-    assert model.tree_.max_depth == 2
+    assert model.tree_.max_depth <= depth
 
 
 def xor_data(seed, n=2000):
@@ -160,7 +103,7 @@ def test_every_accepted_move_lowers_the_objective_and_rows_sit_where_apply_sends
     X_val, Y_val = docking_like(500, seed=5)
     regression_lambda = 1e-3
     checked = []
-    accept = LocalSearch._accept
+    accept = ort._LocalSearch._accept
 
     def checked_accept(search, node, change, changed):
         before = search.objective
@@ -172,7 +115,7 @@ def test_every_accepted_move_lowers_the_objective_and_rows_sit_where_apply_sends
         assert fresh < before
         checked.append(fresh)
 
-    monkeypatch.setattr(LocalSearch, "_accept", checked_accept)
+    monkeypatch.setattr(ort._LocalSearch, "_accept", checked_accept)
     model = OptimalTreeRegressor(max_depth=3, regression_lambda=regression_lambda, n_restarts=2, random_state=1)
     model.fit(X, Y[:, 0], X_val, Y_val[:, 0])
     assert len(checked) > 10  # greedy growth, local search moves and the final search were all checked

@@ -44,7 +44,7 @@ def test_trees_import_and_run_without_the_pipeline():
                             env={"PYTHONPATH": str(ROOT), "PATH": ""}, timeout=300)
     assert result.returncode == 0, result.stderr
     modules = json.loads(result.stdout.splitlines()[-1])
-    assert "dockxai.trees.nnrt" in modules and "dockxai.trees.ort.estimator" in modules
+    assert "dockxai.trees.nnrt" in modules and "dockxai.trees.ort" in modules
     loaded = [name for name in modules if name.startswith(PIPELINE)]
     assert loaded == [], f"dockxai.trees pulled in pipeline modules: {loaded}"
 
