@@ -1,13 +1,19 @@
 """The `dockxai` command line: each command parses its options into its stage's Config, runs the
-stage (`dockxai.stages.<command>.run`) and prints the result through `show`.
+stage (`dockxai.stages.<command>.run`) under the data directory's locks (`run_stage`) and prints the
+result through `show`.
 
 Option defaults and help texts come from the Config fields (`option`), so a default lives in one
-place; the checks of the values are the Config's too.
+place; the checks of the values are the Config's too. Whatever goes wrong ends in one line on
+stderr (`main`): a DockxaiError, an operating-system failure (exit status 1), Ctrl-C (130) or
+SIGTERM (143).
 """
 
 from __future__ import annotations
 
+import shlex
+import signal
 import sys
+from collections.abc import Callable
 from dataclasses import MISSING, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -16,7 +22,7 @@ import typer
 from typer.exceptions import Abort, TyperException
 
 from dockxai import __version__
-from dockxai.errors import DockxaiError
+from dockxai.errors import DockxaiError, Terminated, describe_os_error
 from dockxai.layout import DataDir
 from dockxai.stages import (
     collect,
@@ -53,11 +59,43 @@ class Settings:
     data: DataDir
     seed: int
     quiet: bool
+    lock_wait: float = 600.0
 
 
 def settings(context: typer.Context) -> Settings:
     """The global options of the current invocation."""
     return context.find_root().obj
+
+
+_command_line = "dockxai"
+"""The current invocation, as the lock's holder file records it."""
+
+
+class _Stopped(Exception):
+    """Ctrl-C or SIGTERM inside a command (raised past click, which would print a blank line)."""
+
+    def __init__(self, signal_name: str, code: int) -> None:
+        super().__init__(signal_name)
+        self.signal_name, self.code = signal_name, code
+
+
+def run_stage(context: typer.Context, command: str, config: Any, run: Callable[[], Any], *,
+              lock_root: DataDir | None = None) -> None:
+    """Run a stage under the locks of its data directory (`dockxai.locking.stage_resources`) and
+    print its result. `lock_root`: the folder locked instead of the data directory."""
+    from dockxai.locking import data_lock, stage_resources
+
+    options = settings(context)
+    reads, writes = stage_resources(command, config)
+    try:
+        with data_lock(lock_root or options.data, reads=reads, writes=writes, command=_command_line,
+                       wait=options.lock_wait):
+            summary = run()
+    except Terminated:
+        raise _Stopped("terminated", 143) from None
+    except KeyboardInterrupt:
+        raise _Stopped("interrupted", 130) from None
+    show(summary.output())
 
 
 def option(config: type, name: str, *flags: str, default: Any = MISSING, **kwargs: Any) -> Any:
@@ -96,10 +134,12 @@ def main_options(
     data_dir: Path = typer.Option(Path("data"), envvar="DOCKXAI_DATA_DIR", help="Where stages read and write their files."),
     seed: int = typer.Option(0, help="Seed of every random draw; the same seed gives the same files."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars."),
+    lock_wait: float = typer.Option(600.0, envvar="DOCKXAI_LOCK_WAIT", min=0.0,
+                                    help="Seconds to wait for files another dockxai process is using; 0 fails at once."),
     version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version."),
 ) -> None:
     """Global options come before the subcommand: dockxai --data-dir D --seed 3 collect ..."""
-    context.obj = Settings(data=DataDir(data_dir), seed=seed, quiet=quiet)
+    context.obj = Settings(data=DataDir(data_dir), seed=seed, quiet=quiet, lock_wait=lock_wait)
 
 
 @app.command("train-agent")
@@ -117,7 +157,9 @@ def train_agent_command(
     options = settings(context)
     config = train_agent.Config(out=out, phases=tuple(p.upper() for p in parse_names(phases)), activation=activation,
                                 steps_scale=steps_scale, vessels=vessels, threads=threads, seed=options.seed)
-    show(train_agent.run(config, options.data, resume=resume, quiet=options.quiet).output())
+    run_stage(context, "train-agent", config,
+              lambda: train_agent.run(config, options.data, resume=resume, quiet=options.quiet),
+              lock_root=None if out is None else DataDir(out))
 
 
 @app.command("simulate")
@@ -136,7 +178,7 @@ def simulate_command(
     config = simulate.Config(agent=agent, pose=simulate.parse_pose(pose) if pose else None,
                              seconds=steps if steps is not None else seconds, episodes=episodes, phase=phase.upper(),
                              replace=replace, seed=options.seed)
-    show(simulate.run(config, options.data, quiet=options.quiet).output())
+    run_stage(context, "simulate", config, lambda: simulate.run(config, options.data, quiet=options.quiet))
 
 
 @app.command("collect")
@@ -154,7 +196,7 @@ def collect_command(
     options = settings(context)
     config = collect.Config(episodes=episodes, seconds=seconds, phase=phase.upper(), split=collect.parse_split(split),
                             seed=options.seed, until_docked=until_docked, agent=agent)
-    show(collect.run(config, options.data, force=force, quiet=options.quiet).output())
+    run_stage(context, "collect", config, lambda: collect.run(config, options.data, force=force, quiet=options.quiet))
 
 
 @app.command("fit-lmt")
@@ -171,7 +213,7 @@ def fit_lmt_command(
     options = settings(context)
     config = fit_lmt.Config(max_leaves=max_leaves, min_samples_leaf=min_samples_leaf, n_thresholds=n_thresholds,
                             max_bins=max_bins, max_depth=max_depth, ridge=ridge, seed=options.seed)
-    show(fit_lmt.run(config, options.data, quiet=options.quiet).output())
+    run_stage(context, "fit-lmt", config, lambda: fit_lmt.run(config, options.data, quiet=options.quiet))
 
 
 @app.command("fit-ort")
@@ -183,14 +225,17 @@ def fit_ort_command(
     restarts: int = option(fit_ort.Config, "restarts"),
     jobs: int = option(fit_ort.Config, "jobs"),
     episodes_table: str = option(fit_ort.Config, "episodes_table"),
+    refit: bool = typer.Option(False, help="Fit every depth again, even those a previous run finished for the same "
+                                           "inputs and settings."),
 ) -> None:
     """Optimal regression trees per depth; writes DATA_DIR/models/ort/ACTION/depth_D.json and metrics/ort_ACTION.parquet
-    (with --episodes-table until-docked: models/ort-untildocked/... and metrics/ort-untildocked_ACTION.parquet)."""
+    (with --episodes-table until-docked: models/ort-untildocked/... and metrics/ort-untildocked_ACTION.parquet).
+    A rerun keeps the depths an interrupted run finished for the same inputs and settings."""
     options = settings(context)
     config = fit_ort.Config(action=action, max_depth=max_depth, restarts=restarts, jobs=jobs, seed=options.seed,
                             lambdas=parse_numbers("lambdas", lambdas, number_list(fit_ort.Config.lambdas)),
                             episodes_table=episodes_table.lower())
-    show(fit_ort.run(config, options.data, quiet=options.quiet).output())
+    run_stage(context, "fit-ort", config, lambda: fit_ort.run(config, options.data, quiet=options.quiet, refit=refit))
 
 
 @app.command("fit-nnrt")
@@ -209,7 +254,7 @@ def fit_nnrt_command(
     config = fit_nnrt.Config(action=action, max_depth=max_depth, inits=inits, routing_steps=routing_steps,
                              max_epochs=max_epochs, seed=options.seed,
                              lambdas=parse_numbers("lambdas", lambdas, number_list(fit_nnrt.Config.lambdas)))
-    show(fit_nnrt.run(config, options.data, quiet=options.quiet).output())
+    run_stage(context, "fit-nnrt", config, lambda: fit_nnrt.run(config, options.data, quiet=options.quiet))
 
 
 @app.command("fit-sr")
@@ -226,7 +271,7 @@ def fit_sr_command(
     options = settings(context)
     config = fit_sr.Config(action=action, max_length=max_length, evaluations=evaluations, max_samples=max_samples,
                            jobs=jobs, seed=options.seed)
-    show(fit_sr.run(config, options.data, quiet=options.quiet).output())
+    run_stage(context, "fit-sr", config, lambda: fit_sr.run(config, options.data, quiet=options.quiet))
 
 
 @app.command("dagger")
@@ -255,7 +300,7 @@ def dagger_command(
                            validation_seconds=validation_seconds, beta=beta, weighting=weighting.lower(),
                            validation_episodes=validation_episodes, regression_lambda=regression_lambda,
                            restarts=restarts, jobs=jobs, phase=phase.upper(), seed=options.seed, agent=agent)
-    show(dagger.run(config, options.data, quiet=options.quiet).output())
+    run_stage(context, "dagger", config, lambda: dagger.run(config, options.data, quiet=options.quiet))
 
 
 @app.command("evaluate")
@@ -279,14 +324,15 @@ def evaluate_command(
                              validation_episodes=validation_episodes, collision_margin=collision_margin,
                              docked_margin=docked_margin, search_rounds=search_rounds, threads=threads,
                              only=parse_names(only), seed=options.seed, agent=agent)
-    show(evaluate.run(config, options.data, quiet=options.quiet).output())
+    run_stage(context, "evaluate", config, lambda: evaluate.run(config, options.data, quiet=options.quiet))
 
 
 @app.command("report")
 def report_command(context: typer.Context) -> None:
     """Write DATA_DIR/report/index.html and report.md from the stage outputs (nothing is refitted)."""
     options = settings(context)
-    show(report.run(report.Config(), options.data, quiet=options.quiet).output())
+    config = report.Config()
+    run_stage(context, "report", config, lambda: report.run(config, options.data, quiet=options.quiet))
 
 
 @app.command("explain")
@@ -307,24 +353,74 @@ def explain_command(
     options = settings(context)
     config = explain.Config(model=model, state=state, episode=episode, t=t, trace=trace, configuration=configuration,
                             background=background, as_json=as_json, agent=agent, seed=options.seed)
-    show(explain.run(config, options.data, quiet=options.quiet).output())
+    run_stage(context, "explain", config, lambda: explain.run(config, options.data, quiet=options.quiet))
+
+
+RESUME_HINTS = {
+    "fit-ort": "the finished depths were kept: rerun the same command to fit only the others",
+    "dagger": "the finished iterations were kept: rerun the same command to continue after them",
+    "train-agent": "rerun with --resume to continue from the last checkpoint",
+}
+"""What an interrupted command keeps for its rerun, by command."""
+
+
+def _terminate(signum: int, frame: Any) -> None:
+    raise Terminated()
 
 
 def main(argv: list[str] | None = None) -> None:
     """Console entry point: problems the user can fix print one line on stderr, no traceback."""
+    global _command_line
+    arguments = sys.argv[1:] if argv is None else list(argv)
+    _command_line = shlex.join(["dockxai", *arguments])
+    command = next((a for a in arguments if a in app_commands()), "")
+    previous = _install(signal.SIGTERM, _terminate)
     try:
-        code = app(args=argv, prog_name="dockxai", standalone_mode=False)
+        code = _invoke(arguments)
+    except _Stopped as stopped:
+        hint = RESUME_HINTS.get(command, "")
+        _fail(f"{stopped.signal_name}; no partial output was kept" + (f"; {hint}" if hint else ""), stopped.code)
     except TyperException as error:  # bad usage: unknown option, value of the wrong type, ...
         context = getattr(error, "ctx", None)
         where = context.command_path if context else "dockxai"
         _fail(f"{error.format_message().rstrip('.')}; see `{where} --help`", error.exit_code)
     except DockxaiError as error:
         _fail(str(error), 1)
-    except (KeyboardInterrupt, Abort):
-        code = 130
-    if code == 130:
-        _fail("interrupted; no partial output was kept", 130)
+    except OSError as error:
+        _fail(describe_os_error(error), 1)
+    except MemoryError:
+        _fail(f"out of memory while running `{_command_line}`; lower its sizes (--episodes, --seconds, ...) "
+              "or free memory, and rerun (finished files were kept whole)", 1)
+    finally:
+        _install(signal.SIGTERM, previous)
     sys.exit(code if isinstance(code, int) else 0)
+
+
+def _invoke(arguments: list[str]) -> Any:
+    """Run the app; Ctrl-C and SIGTERM become `_Stopped` whether click saw them or not."""
+    try:
+        return app(args=arguments, prog_name="dockxai", standalone_mode=False)
+    except Terminated:
+        raise _Stopped("terminated", 143) from None
+    except KeyboardInterrupt:
+        raise _Stopped("interrupted", 130) from None
+    except Abort as abort:  # click turns an interrupt inside a command into Abort
+        if isinstance(abort.__cause__, Terminated):
+            raise _Stopped("terminated", 143) from None
+        raise _Stopped("interrupted", 130) from None
+
+
+def app_commands() -> set[str]:
+    """The subcommand names."""
+    return {command.name or command.callback.__name__ for command in app.registered_commands}
+
+
+def _install(signum: int, handler: Any) -> Any:
+    """Set a signal handler where Python allows it (the main thread); returns the previous one."""
+    try:
+        return signal.signal(signum, handler)
+    except (ValueError, TypeError):  # not the main thread, or no previous Python handler to restore
+        return handler
 
 
 def _fail(message: str, code: int) -> None:

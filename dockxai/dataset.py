@@ -12,11 +12,10 @@ import pandas as pd
 
 from dockxai import ACTION_COLUMNS, POSE_COLUMNS, STATE_COLUMNS
 from dockxai.errors import DockxaiError
+from dockxai.layout import SPLITS
 
 if TYPE_CHECKING:
     from dockxai.simulation.rollout import Rollout
-
-SPLITS = ("train", "validation", "test")
 
 
 def assign_splits(n_episodes: int, split: tuple[float, float, float], rng: np.random.Generator) -> np.ndarray:

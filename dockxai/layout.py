@@ -38,6 +38,9 @@ KINDS = ("float", "int", "bool", "str")
 _DTYPES = {"float": "float64", "int": "int64", "bool": "bool", "str": "object"}
 """The pandas dtype of an empty column of each kind."""
 
+SPLITS = ("train", "validation", "test")
+"""The values of an episodes table's `split` (as `dockxai.dataset.SPLITS`)."""
+
 
 @dataclass(frozen=True)
 class Columns:
@@ -70,6 +73,10 @@ class TableSpec:
     made_by: str
     about: str
     columns: tuple[Columns, ...]
+    unique: tuple[str, ...] = ()
+    """Columns whose values together name one row (a table where they repeat is refused on reading)."""
+    choices: tuple[tuple[str, tuple[str, ...]], ...] = ()
+    """(column, the values it may hold): a table holding another value is refused on reading."""
 
     @cached_property
     def schema(self) -> dict[str, str]:
@@ -232,7 +239,7 @@ TABLES: dict[str, TableSpec] = {
         "One row per second in which the agent acted (the state of a collision has no action and no row). "
         "Provenance also records `samples_per_split` and the agent file's SHA-256 (`parameters.agent_sha256`). "
         "The start pose of an episode is its row `t == 0`.",
-        _EPISODE_COLUMNS,
+        _EPISODE_COLUMNS, unique=("episode", "t"), choices=(("split", SPLITS),),
     ),
     "episodes_until_docked": TableSpec(
         "episodes_until_docked.parquet", "dockxai collect --until-docked",
@@ -240,7 +247,7 @@ TABLES: dict[str, TableSpec] = {
         "criterion first holds (the thesis' heuristic of section 5.1): an episode that docks at second T has rows "
         "t = 0..T-1, the docked state at T has none; `docked` is True for it. Episodes that never dock run the "
         "full `--seconds`. Fit plain imitation on it with `dockxai fit-ort --episodes-table until-docked`.",
-        _EPISODE_COLUMNS,
+        _EPISODE_COLUMNS, unique=("episode", "t"), choices=(("split", SPLITS),),
     ),
     "dagger_episodes": TableSpec(
         "dagger/{model}_{depth}_episodes.parquet", "dockxai dagger --model {model} --depth {depth}",
@@ -437,6 +444,8 @@ OTHER_FILES: tuple[tuple[str, str, str], ...] = (
     ("simulate/trajectory.png, actions.png, states.png", "dockxai simulate", "plots of the one-pose episode"),
     ("agent/agent.pt, checkpoint files", "dockxai train-agent", "the trained agent (weights only; see models.md)"),
     ("report/index.html, report/report.md, report/*.png", "dockxai report", "the report and its figures"),
+    (".locks/", "every command but explain", "the data directory's locks (`<resource>.lock`, kept) and who holds them "
+     "(`<pid>.json`, removed when the command ends); see faults.md"),
 )
 """Files that are not tables: (path, command, what it is), for docs/schemas.md."""
 
@@ -454,10 +463,21 @@ class TableFile:
         return self.path.exists()
 
     def read(self) -> pd.DataFrame:
-        """The table, its columns and kinds checked; DockxaiError naming `made_by` otherwise."""
-        from dockxai.storage import read_table  # pandas is imported on first read, not with the layout
+        """The table, its columns and kinds checked (columns beyond the schema are kept), and its
+        `unique` and `choices` rules; DockxaiError naming `made_by` otherwise."""
+        from dockxai.storage import check_choices, check_unique, read_table  # pandas on first read, not with the layout
 
-        return read_table(self.path, self.spec.schema, made_by=self.made_by)
+        frame = read_table(self.path, self.spec.schema, made_by=self.made_by)
+        check_unique(frame, self.spec.unique, self.path, self.made_by)
+        for name, values in self.spec.choices:
+            check_choices(frame, name, values, self.path, self.made_by)
+        return frame
+
+    def row_count(self) -> int:
+        """Rows of the table, from its Parquet footer (nothing else is read); DockxaiError as `read`."""
+        from dockxai.storage import table_rows
+
+        return table_rows(self.path, made_by=self.made_by)
 
     def read_if_present(self) -> pd.DataFrame | None:
         """`read()`, or None when the file does not exist."""
@@ -504,8 +524,10 @@ class DataDir:
             try:
                 folder.mkdir(parents=True, exist_ok=True)
             except OSError as error:
-                raise DockxaiError(f"cannot create the folder {folder} ({error.strerror or error}); "
-                                   "pass --data-dir a folder you can write to") from None
+                blocking = next((p for p in (folder, *folder.parents) if p.exists() and not p.is_dir()), None)
+                why = (f"{blocking} is a file, not a folder" if blocking is not None
+                       else f"cannot create the folder {folder} ({error.strerror or error})")
+                raise DockxaiError(f"{why}; pass --data-dir a folder you can write to") from None
 
     def table(self, name: str, *, action: str | None = None, **fields: Any) -> TableFile:
         """The table `name` of TABLES; `action` fills the per-action tables' `{action}`, `fields`

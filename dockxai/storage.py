@@ -83,11 +83,23 @@ def read_provenance(path: str | os.PathLike) -> dict[str, Any]:
     except FileNotFoundError:
         raise DockxaiError(f"{path}: file not found") from None
     except (pa.ArrowInvalid, OSError) as error:
-        raise DockxaiError(f"{path}: not a readable Parquet file ({error}); "
+        raise DockxaiError(f"{path}: not a readable Parquet file ({_first_line(error)}); "
                            "delete it and rerun the stage that makes it") from None
     if PROVENANCE_KEY not in metadata:
         raise DockxaiError(f"{path}: no dockxai provenance; it was not written by dockxai")
-    return json.loads(metadata[PROVENANCE_KEY])
+    try:
+        record = json.loads(metadata[PROVENANCE_KEY])
+    except (ValueError, RecursionError):
+        record = None
+    if not isinstance(record, dict):
+        raise DockxaiError(f"{path}: its dockxai provenance is not a JSON record; delete it and rerun the stage "
+                           "that makes it")
+    return record
+
+
+def _first_line(error: Exception) -> str:
+    text = str(error).strip()
+    return text.splitlines()[0] if text else type(error).__name__
 
 
 _KINDS = {"float": "f", "int": "iu", "bool": "b", "str": "OSU"}
@@ -110,8 +122,11 @@ def read_table(
         raise DockxaiError(f"{path}: file not found; run `{made_by}` first")
     try:
         frame = pq.read_table(path).to_pandas()
-    except (pa.ArrowInvalid, OSError) as error:
-        raise DockxaiError(f"{path}: not a readable Parquet file ({error}); rerun `{made_by}`") from None
+    except (pa.ArrowException, OSError, ValueError, TypeError, KeyError) as error:  # a damaged file or its pandas metadata
+        raise DockxaiError(f"{path}: not a readable Parquet file ({_first_line(error)}); rerun `{made_by}`") from None
+    repeated = frame.columns[frame.columns.duplicated()]
+    if len(repeated):
+        raise DockxaiError(f"{path}: column '{repeated[0]}' appears more than once; rerun `{made_by}`")
     for column, kind in (schema or {}).items():
         if column not in frame.columns:
             raise DockxaiError(f"{path}: missing column '{column}'; rerun `{made_by}`")
@@ -122,3 +137,34 @@ def read_table(
             raise DockxaiError(f"{path}: column '{column}' is {dtype}, expected {kind}; rerun `{made_by}`")
     return frame
 
+
+
+def check_unique(frame: pd.DataFrame, columns: Sequence[str], path: Path, made_by: str) -> None:
+    """DockxaiError naming the first repeated key when `columns` together do not name one row each."""
+    if not columns or frame.empty:
+        return
+    repeated = frame.duplicated(list(columns), keep="first")
+    if repeated.any():
+        first = frame.loc[repeated.idxmax(), list(columns)]
+        key = ", ".join(f"{name} {first[name]}" for name in columns)
+        raise DockxaiError(f"{path}: {int(repeated.sum())} rows repeat a ({', '.join(columns)}) pair of an earlier "
+                           f"row, the first at {key}; rerun `{made_by}`")
+
+
+def check_choices(frame: pd.DataFrame, column: str, values: Sequence[str], path: Path, made_by: str) -> None:
+    """DockxaiError naming the first value of `column` that is not one of `values`."""
+    unknown = ~frame[column].isin(list(values))
+    if unknown.any():
+        raise DockxaiError(f"{path}: column '{column}' holds {frame.loc[unknown.idxmax(), column]!r}, "
+                           f"not one of {', '.join(values)}; rerun `{made_by}`")
+
+
+def table_rows(path: str | os.PathLike, *, made_by: str = "the stage that writes it") -> int:
+    """The row count in a Parquet file's footer, without reading its columns."""
+    path = Path(path)
+    if not path.exists():
+        raise DockxaiError(f"{path}: file not found; run `{made_by}` first")
+    try:
+        return int(pq.ParquetFile(path).metadata.num_rows)
+    except (pa.ArrowInvalid, OSError) as error:
+        raise DockxaiError(f"{path}: not a readable Parquet file ({_first_line(error)}); rerun `{made_by}`") from None

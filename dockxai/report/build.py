@@ -171,7 +171,12 @@ def depth_one_tree_section(document: Document, data: DataDir) -> None:
     from dockxai.evaluation.models import raw_tree
     from dockxai.trees.export import export_text, load_model
 
-    model = load_model(path)
+    try:
+        model = load_model(path)
+    except ValueError as error:
+        from dockxai.errors import DockxaiError
+
+        raise DockxaiError(f"{error}; refit it with `dockxai fit-ort --action f3`") from None
     tree = raw_tree(model)
     document.add(Figure(figures.tree_drawing(tree, list(STATE_COLUMNS), data.report_figure("ort_f3_depth1")).name,
                         "The depth-1 ORT for f3: its split and the linear model of each leaf"))

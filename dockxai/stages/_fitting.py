@@ -3,6 +3,7 @@ scores, and choosing and saving the best tree of each depth."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -48,6 +49,36 @@ def split_scores(split: str, model: Any, X: pd.DataFrame, y: pd.Series) -> dict[
     return {f"{split}_{name}": value for name, value in regression_scores(y, model.predict(X)).items()}
 
 
+def best_fit(rows: Sequence[dict[str, Any]]) -> int:
+    """Index of the best fit (by validation R^2, the first of equals) among the fits of one depth."""
+    return int(pd.Series([row["validation_r2"] for row in rows], dtype=float).idxmax())
+
+
+def save_depth_model(
+    data: DataDir, stage: str, kind: str, action: str, row: dict[str, Any], model: Any, settings: dict[str, Any],
+    seed: int, inputs: Sequence[Path], search: Sequence[dict[str, Any]] | None = None,
+) -> Path:
+    """Save the chosen fit of a depth where `data.model(kind, action, depth)` names it. Its provenance
+    records the settings, the chosen depth, lambda and cp, and (`search`) the log rows of every fit
+    of its depth, from which a rerun rebuilds the log without refitting."""
+    from dockxai.trees.export import save_model
+
+    chosen = {key: row[key] for key in ("depth", "regression_lambda", "cp") if key in row}
+    record = provenance(stage, parameters={**settings, "action": action, **chosen}, seed=seed, inputs=inputs)
+    if search is not None:
+        record["search"] = [{key: _plain(value) for key, value in fit.items()} for fit in search]
+    path = data.model(kind, action, row["depth"])
+    data.create(path.parent)
+    return save_model(model, path, provenance=record)
+
+
+def _plain(value: Any) -> Any:
+    """A JSON value of a log cell: numpy scalars as Python numbers, NaN as None."""
+    if hasattr(value, "item"):
+        value = value.item()
+    return None if isinstance(value, float) and math.isnan(value) else value
+
+
 def save_best_per_depth(
     data: DataDir, stage: str, kind: str, action: str, fits: list[tuple[dict[str, Any], Any]],
     columns: Sequence[str], settings: dict[str, Any], seed: int, inputs: Sequence[Path] | None = None,
@@ -55,17 +86,11 @@ def save_best_per_depth(
     """Mark the best fit of each depth (by validation R^2) as `chosen`, save those models where
     `data.model(kind, action, depth)` names them, and return the table of every fit. The models'
     provenance hashes `inputs` (default: the episodes table)."""
-    from dockxai.trees.export import save_model
-
     table = pd.DataFrame([row for row, _ in fits], columns=[c for c in columns if c != "chosen"])
     best = table.groupby("depth")["validation_r2"].idxmax()
     table["chosen"] = table.index.isin(best.to_numpy())
     for index in best:
         row, model = fits[index]
-        chosen = {key: row[key] for key in ("depth", "regression_lambda", "cp") if key in row}
-        record = provenance(stage, parameters={**settings, "action": action, **chosen}, seed=seed,
-                            inputs=[data.episodes.path] if inputs is None else inputs)
-        path = data.model(kind, action, row["depth"])
-        data.create(path.parent)
-        save_model(model, path, provenance=record)
+        save_depth_model(data, stage, kind, action, row, model, settings, seed,
+                         [data.episodes.path] if inputs is None else inputs)
     return table

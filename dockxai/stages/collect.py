@@ -23,6 +23,7 @@ import pandas as pd
 from dockxai.dataset import SPLITS, assign_splits, cut_at_docking, episodes_frame, first_docked_seconds, summary_table
 from dockxai.errors import DockxaiError
 from dockxai.layout import DataDir
+from dockxai.memory import require, rollout_footprint
 from dockxai.progress import progress_bar
 from dockxai.stages._config import at_least, check_agent, check_phase
 from dockxai.stages._output import Output, ResultTable
@@ -113,6 +114,9 @@ def run(config: Config, data: DataDir, *, force: bool = False, quiet: bool = Fal
     parameters = {**config.parameters(), "agent_sha256": agent.sha256}
     if episodes.exists() and not force and _existing_matches(episodes.path, episodes.provenance(), parameters):
         return Summary(episodes.path, summary_table(episodes.read()), True)
+    require(rollout_footprint(f"collect --episodes {config.episodes} --seconds {config.seconds}", recorded=True,
+                              episodes=config.episodes, seconds=config.seconds,
+                              fix=f"at most --episodes {{largest}} fits at --seconds {config.seconds}"))
     rng = np.random.default_rng(config.seed)
     eta, nu, target = start_region(config.phase).sample(rng, config.episodes)
     splits = assign_splits(config.episodes, config.split, rng)

@@ -45,6 +45,7 @@ from dockxai import ACTION_COLUMNS
 from dockxai.dataset import split_arrays
 from dockxai.errors import DockxaiError
 from dockxai.layout import DAGGER_KINDS, DataDir
+from dockxai.memory import EPISODE_ROW, FIT_ROW, RECORDED_VESSEL_SECOND, SAILING_VESSEL, Footprint, require
 from dockxai.progress import progress_bar
 from dockxai.stages import fit_lmt, fit_ort
 from dockxai.stages._config import at_least, between, check_agent, check_penalties, check_phase, one_of
@@ -206,6 +207,7 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
 
     started = time.perf_counter()
     episodes_file = data.episodes
+    require(_footprint(config, episodes_file.row_count()))
     initial = episodes_file.read()
     for split in ("train", "test"):  # the trees fit on train; the offline scores are those of test
         split_arrays(initial, split)
@@ -244,6 +246,18 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
     checkpoint.remove()
     return Summary(config, table, result.expert, result.kept_iteration, model_paths, metrics.path, episodes_out.path,
                    None if resume is None else resume.iteration, time.perf_counter() - started)
+
+
+def _footprint(config: Config, initial_rows: int) -> Footprint:
+    """The aggregate at its largest (the collected rows and every iteration's new ones), an
+    iteration's recorded rollout, and the closed-loop validation of the agent and the trees."""
+    row = 2 * EPISODE_ROW + FIT_ROW[config.model]
+    per_episode = RECORDED_VESSEL_SECOND * (config.seconds + 1) + config.iterations * config.seconds * row
+    fixed = initial_rows * row + 2 * config.validation_episodes * SAILING_VESSEL
+    return Footprint(f"dagger --episodes {config.episodes} --seconds {config.seconds} --iterations {config.iterations}",
+                     "--episodes", config.episodes, per_episode, fixed,
+                     fix=f"at most --episodes {{largest}} fits at --seconds {config.seconds} and "
+                         f"--iterations {config.iterations}")
 
 
 def _learner(config: Config) -> Learner:

@@ -150,6 +150,7 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
     if not selected and not wants_five:
         raise DockxaiError(f"--only {','.join(config.only)} matches no configuration; there are: "
                            f"{', '.join(c.name for c in candidates)}, {FIVE_ORTS}")
+    _check_memory(config, len(selected) + 2, 1 + sum(len(library.available("ort", a)) for a in ACTION_COLUMNS))
 
     chosen, search, five = _choose_five(config, library, agent, region, quiet)
     if five is not None and wants_five:
@@ -174,6 +175,21 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
         data.closed_loop.write(results, record),  # last: the Makefile's target
     ]
     return Summary(config, results, chosen, search, offline, paths)
+
+
+def _check_memory(config: Config, configurations: int, validation_configurations: int) -> None:
+    """Refuse sizes whose rollouts (closed loop, validation, scenario traces) cannot fit in memory."""
+    from dockxai.evaluation.scenarios import SCENARIOS
+    from dockxai.memory import RECORDED_VESSEL_SECOND, Footprint, require, rollout_footprint
+
+    require(rollout_footprint(f"evaluate --episodes {config.episodes} ({configurations} configurations)",
+                              episodes=config.episodes, seconds=config.seconds, groups=configurations))
+    require(rollout_footprint(f"evaluate --validation-episodes {config.validation_episodes} "
+                              f"({validation_configurations} configurations)", episodes=config.validation_episodes,
+                              seconds=config.seconds, groups=validation_configurations, option="--validation-episodes"))
+    # a scenario trace's row has about twice the columns of a recorded episode's (the importances)
+    require(Footprint(f"evaluate --seconds {config.seconds} (scenario traces)", "--seconds", config.seconds,
+                      2 * RECORDED_VESSEL_SECOND * len(SCENARIOS)))
 
 
 def _choose_five(config: Config, library, agent, region, quiet: bool):

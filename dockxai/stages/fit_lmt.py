@@ -18,6 +18,7 @@ from dockxai import ACTION_COLUMNS, STATE_COLUMNS
 from dockxai.dataset import split_arrays
 from dockxai.errors import DockxaiError
 from dockxai.layout import DataDir
+from dockxai.memory import fit_footprint, require
 from dockxai.progress import progress_bar
 from dockxai.stages._config import at_least
 from dockxai.stages._output import Output, ResultTable
@@ -88,6 +89,7 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
     from dockxai.trees.export import save_model
     from dockxai.trees.lmt import LinearModelTreeRegressor
 
+    require(fit_footprint(f"fit-lmt on {data.episodes.path}", "lmt", data.episodes.row_count()))
     model = LinearModelTreeRegressor(**config.estimator_params(), standardize=True, random_state=config.seed)
     episodes = data.episodes.read()
     X_train, Y_train = _frames(*split_arrays(episodes, "train"))

@@ -17,6 +17,7 @@ import pandas as pd
 
 from dockxai.errors import DockxaiError
 from dockxai.layout import DataDir
+from dockxai.memory import fit_footprint, require
 from dockxai.progress import progress_bar
 from dockxai.stages._config import at_least, check_penalties
 from dockxai.stages._fitting import ActionSplits, check_action, save_best_per_depth, split_scores
@@ -90,6 +91,8 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
 
     The dataset is checked before anything is written; problems raise DockxaiError.
     """
+    require(fit_footprint(f"fit-nnrt --max-depth {config.max_depth} on {data.episodes.path}", "nnrt",
+                          data.episodes.row_count(), leaves=2**config.max_depth))
     episodes = data.episodes.read()
     splits = {name: ActionSplits.of(episodes, name) for name in config.actions}
     tables = {}

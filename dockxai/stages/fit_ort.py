@@ -7,23 +7,33 @@ m/s and radians), and every fit is logged to `metrics/ort_<action>.parquet` (the
 Figure 4.8 and Tables 4.4-4.8 come from it). `--episodes-table until-docked` fits on the episodes
 of `collect --until-docked` instead, into the model kind `ort-untildocked` and its own log
 `metrics/ort-untildocked_<action>.parquet`: plain imitation on the thesis' dataset heuristic.
+
+Each depth's tree is written as soon as all its lambdas are fitted, its provenance holding the log
+rows of that depth (`search`). A rerun skips every depth whose file is current (written by this
+dockxai version's fit-ort for the same action, episodes file, seed and settings but `max_depth`)
+and rebuilds those log rows from it, so an interrupted run continues where it stopped and a larger
+`--max-depth` fits only the new depths; `refit` fits every depth again.
 """
 
 from __future__ import annotations
 
+import json
+import math
+import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import pandas as pd
 
 from dockxai.errors import DockxaiError
 from dockxai.layout import EPISODES_TABLES, ORT_KINDS, DataDir
+from dockxai.memory import fit_footprint, require
 from dockxai.progress import progress_bar
 from dockxai.stages._config import at_least, between, check_penalties, one_of
-from dockxai.stages._fitting import ActionSplits, check_action, save_best_per_depth, split_scores
+from dockxai.stages._fitting import ActionSplits, best_fit, check_action, save_depth_model, split_scores
 from dockxai.stages._output import Output, ResultTable
-from dockxai.storage import provenance
+from dockxai.storage import file_hash, provenance
 
 DEPTH_LIMIT = 20
 """Deepest tree `fit-ort` accepts."""
@@ -85,9 +95,12 @@ class Summary:
 
     logs: dict[str, pd.DataFrame]
     kind: str = "ort"
+    reused: dict[str, tuple[int, ...]] = field(default_factory=dict)
+    """Per action, the depths kept from a previous run (not refitted)."""
 
     def output(self) -> Output:
-        tables: Output = []
+        tables: Output = [f"{name}: depths {', '.join(map(str, depths))} kept from a previous run with the same inputs "
+                          "and settings (--refit fits them again)" for name, depths in self.reused.items() if depths]
         for name, log in self.logs.items():
             rows = tuple(
                 (str(row.depth), f"{row.regression_lambda:g}", f"{row.cp:.3g}", str(row.n_leaves),
@@ -100,35 +113,88 @@ class Summary:
         return tables
 
 
-def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
-    """Fit, choose and write the ORTs of `config.action`.
+def run(config: Config, data: DataDir, *, quiet: bool = False, refit: bool = False) -> Summary:
+    """Fit, choose and write the ORTs of `config.action`; keep the depths a previous run finished
+    for the same inputs and settings unless `refit`.
 
     The dataset is checked before anything is written; problems raise DockxaiError.
     """
-    episodes = data.episodes_table(config.episodes_table).read()
+    table = data.episodes_table(config.episodes_table)
+    jobs = min(os.cpu_count() or 1, len(config.lambdas) * config.max_depth) if config.jobs == -1 else config.jobs
+    require(fit_footprint(f"fit-ort on {table.path}", "ort", table.row_count(), copies=jobs))
+    episodes = table.read()
     splits = {name: ActionSplits.of(episodes, name) for name in config.actions}
+    inputs = {table.path.name: file_hash(table.path)}
+    finished = {name: {} if refit else _finished_depths(data, config, name, inputs) for name in splits}
     logs = {}
     with progress_bar(quiet=quiet) as progress:
-        task = progress.add_task("fit-ort", total=len(splits) * config.max_depth * len(config.lambdas), status="")
+        todo = sum(config.max_depth - len(depths) for depths in finished.values()) * len(config.lambdas)
+        task = progress.add_task("fit-ort", total=todo, status="")
         for name, action_splits in splits.items():
-            fits = _fit_all(action_splits, name, config, progress, task)
-            logs[name] = _write_results(data, name, fits, config)
-    return Summary(logs, config.kind)
+            rows = _fit_all(data, action_splits, name, config, progress, task, dict(finished[name]))
+            logs[name] = _write_log(data, name, rows, config)
+    return Summary(logs, config.kind, {name: tuple(sorted(depths)) for name, depths in finished.items()})
 
 
-def _fit_all(splits: ActionSplits, action: str, config: Config, progress: Any, task: Any) -> list[tuple[dict[str, Any], Any]]:
-    """Every (depth, lambda) fit of one action, deepest first so that parallel workers stay busy."""
+def _fit_all(data: DataDir, splits: ActionSplits, action: str, config: Config, progress: Any, task: Any,
+             finished: dict[int, list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """Fit every (depth, lambda) of one action whose depth is not `finished`, deepest first so that
+    parallel workers stay busy; save each depth's best tree once its fits are in. Returns the log
+    rows of every depth, by depth and lambda."""
     from joblib import Parallel, delayed
 
-    configurations = [(depth, value) for depth in range(config.max_depth, 0, -1) for value in config.lambdas]
-    fits = []
+    configurations = [(depth, value) for depth in range(config.max_depth, 0, -1) if depth not in finished
+                      for value in config.lambdas]
+    pending: dict[int, list[tuple[dict[str, Any], Any]]] = {depth: [] for depth, _ in configurations}
     jobs_iterator = Parallel(n_jobs=config.jobs, return_as="generator_unordered")(
         delayed(_fit_one)(splits, action, depth, value, config) for depth, value in configurations
     )
+    inputs = [data.episodes_table(config.episodes_table).path]
     for row, model in jobs_iterator:
-        fits.append((row, model))
         progress.update(task, advance=1, status=f"{action} depth {row['depth']} lambda {row['regression_lambda']:g}")
-    return sorted(fits, key=lambda fit: (fit[0]["depth"], config.lambdas.index(fit[0]["regression_lambda"])))
+        fits = pending[row["depth"]]
+        fits.append((row, model))
+        if len(fits) == len(config.lambdas):
+            fits.sort(key=lambda fit: config.lambdas.index(fit[0]["regression_lambda"]))
+            rows = [fit_row for fit_row, _ in fits]
+            best = best_fit(rows)
+            save_depth_model(data, "fit-ort", config.kind, action, rows[best], fits[best][1], config.settings(),
+                             config.seed, inputs, search=rows)
+            finished[row["depth"]] = rows
+            del pending[row["depth"]]
+    return [row for depth in sorted(finished) if depth <= config.max_depth for row in finished[depth]]
+
+
+def _finished_depths(data: DataDir, config: Config, action: str, inputs: dict[str, str]) -> dict[int, list[dict[str, Any]]]:
+    """The log rows of each depth whose model file a fit-ort of the same dockxai version wrote for
+    these inputs, seed and settings (its `max_depth` aside)."""
+    from dockxai import __version__
+    from dockxai.trees.export import read_model_document
+
+    def same(settings: dict[str, Any]) -> dict[str, Any]:
+        return json.loads(json.dumps({k: v for k, v in settings.items() if k not in ("max_depth", "depth",
+                                                                                     "regression_lambda", "cp")}))
+
+    wanted = same({**config.settings(), "action": action})
+    finished = {}
+    for depth in range(1, config.max_depth + 1):
+        path = data.model(config.kind, action, depth)
+        if not path.exists():
+            continue
+        try:
+            record = read_model_document(path)["provenance"]
+        except ValueError:  # a damaged file is fitted again
+            continue
+        search = record.get("search")
+        if (record.get("stage") != "fit-ort" or record.get("dockxai_version") != __version__
+                or record.get("seed") != config.seed or record.get("inputs") != inputs
+                or not isinstance(record.get("parameters"), dict) or same(record["parameters"]) != wanted
+                or record["parameters"].get("depth") != depth or not isinstance(search, list)
+                or [row.get("regression_lambda") if isinstance(row, dict) else None for row in search]
+                != list(config.lambdas) or any(row.get("depth") != depth for row in search)):
+            continue
+        finished[depth] = [{key: math.nan if value is None else value for key, value in row.items()} for row in search]
+    return finished
 
 
 def _fit_one(splits: ActionSplits, action: str, depth: int, regression_lambda: float,
@@ -156,12 +222,14 @@ def _fit_one(splits: ActionSplits, action: str, depth: int, regression_lambda: f
     return row, model
 
 
-def _write_results(data: DataDir, action: str, fits: list[tuple[dict[str, Any], Any]], config: Config) -> pd.DataFrame:
-    """Save the best tree of each depth (by validation R^2) and the search log; returns the log."""
+def _write_log(data: DataDir, action: str, rows: list[dict[str, Any]], config: Config) -> pd.DataFrame:
+    """The search log of one action, each depth's best fit `chosen`, written; returns it."""
     log_file = data.model_log(config.kind, action)
+    columns = list(log_file.spec.schema)
+    log = pd.DataFrame(rows, columns=[c for c in columns if c != "chosen"])
+    best = log.groupby("depth")["validation_r2"].idxmax()
+    log["chosen"] = log.index.isin(best.to_numpy())
     inputs = [data.episodes_table(config.episodes_table).path]
-    log = save_best_per_depth(data, "fit-ort", config.kind, action, fits, list(log_file.spec.schema), config.settings(),
-                              config.seed, inputs=inputs)
     log_file.write(log, provenance("fit-ort", parameters={**config.settings(), "action": action}, seed=config.seed,
                                    inputs=inputs))
     return log

@@ -21,6 +21,7 @@ import pandas as pd
 from dockxai import ACTION_COLUMNS, POSE_COLUMNS, STATE_COLUMNS
 from dockxai.errors import DockxaiError
 from dockxai.layout import MODEL_KINDS, DataDir
+from dockxai.memory import RECORDED_VESSEL_SECOND, Footprint, require, rollout_footprint
 from dockxai.progress import progress_bar
 from dockxai.stages._config import at_least, check_agent, check_phase
 from dockxai.stages._output import Output, ResultTable, difference, rate, seconds
@@ -146,6 +147,11 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> EpisodeSummary
     from dockxai.agent.policy import load_policy, use_one_thread
     from dockxai.evaluation.models import GroupedController, ModelLibrary
 
+    if config.episodes is not None:
+        require(rollout_footprint(f"simulate --episodes {config.episodes}", episodes=config.episodes,
+                                  seconds=config.seconds, groups=2 if config.replace else 1))
+    else:
+        require(Footprint(f"simulate --seconds {config.seconds}", "--seconds", config.seconds, RECORDED_VESSEL_SECOND))
     agent = load_policy(config.agent)
     use_one_thread()
     controller, label = agent.policy.act, "agent"

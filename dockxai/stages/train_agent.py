@@ -53,9 +53,12 @@ class Summary:
     """Where the agent file was written."""
 
     path: Path
+    resumed: bool = False
+    """The run continued from the folder's checkpoint."""
 
     def output(self) -> Output:
-        return [f"agent written to {self.path}"]
+        resumed = f" (resumed from the checkpoint in {self.path.parent})" if self.resumed else ""
+        return [f"agent written to {self.path}{resumed}"]
 
 
 def run(config: Config, data: DataDir, *, resume: bool = False, quiet: bool = False) -> Summary:
@@ -74,4 +77,4 @@ def run(config: Config, data: DataDir, *, resume: bool = False, quiet: bool = Fa
     if config.out is None:
         data.create(out)
     path = train(train_config, out, resume=resume, quiet=quiet, phases=tuple(p.upper() for p in config.phases))
-    return Summary(path)
+    return Summary(path, resume)

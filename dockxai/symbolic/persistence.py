@@ -29,6 +29,8 @@ FORMAT = "dockxai-model"
 VERSION = 1
 KIND = "sr"
 _DOCUMENT_KEYS = frozenset({"format", "version", "kind", "payload", "provenance", "checksum"})
+MAX_FILE_BYTES = 2**20
+"""Largest formula file `read_document` reads (checked before reading)."""
 
 
 def checksum(kind: str, payload: dict[str, Any]) -> str:
@@ -85,6 +87,9 @@ def load_expression(path: str | os.PathLike) -> Expression:
 def read_document(path: str | os.PathLike) -> dict[str, Any]:
     """The checked document of an "sr" model file (format, version, kind, checksum), with its provenance."""
     path = Path(path)
+    if path.is_file() and path.stat().st_size > MAX_FILE_BYTES:  # an expression of MAX_NODES nodes takes a few kB
+        raise ValueError(f"{path}: larger than the {MAX_FILE_BYTES // 2**20} MB a formula file may hold; "
+                         "refit with `dockxai fit-sr`")
     try:
         document = json.loads(path.read_text(), parse_constant=_refuse_constant, parse_float=_finite_float)
     except FileNotFoundError:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 from pathlib import Path
 from typing import Any
@@ -23,11 +24,16 @@ from typing import Any
 import numpy as np
 
 from dockxai.atomic import atomic_path
+from dockxai.memory import JSON_PARSE, available_memory, format_bytes
 from dockxai.trees.kinds import MODEL_KINDS, model_class
 from dockxai.trees.structure import LEAF, TreeArrays
 
 FORMAT = "dockxai-model"
 VERSION = 1
+MAX_FILE_BYTES = 256 * 2**20
+"""Largest model file `save_model` writes and `load_model` reads (checked before reading): an ORT of
+about 600 000 nodes, an LMT of five outputs of about 150 000. `load_model` also refuses a file whose
+parsing would not fit in the available memory (`dockxai.memory`)."""
 
 _DOCUMENT_KEYS = frozenset({"format", "version", "kind", "payload", "provenance", "checksum"})
 
@@ -58,6 +64,9 @@ def save_model(model: Any, path: str | os.PathLike, *, provenance: dict[str, Any
         "checksum": checksum(kind, payload),
     }
     text = json.dumps(document, indent=1, sort_keys=True, allow_nan=False)
+    if len(text) > MAX_FILE_BYTES:
+        raise ValueError(f"the model file would hold {len(text) / 2**20:.0f} MB, more than the "
+                         f"{MAX_FILE_BYTES // 2**20} MB a model file may; grow a smaller tree")
     with atomic_path(path) as temporary:
         temporary.write_text(text + "\n")
     return Path(path)
@@ -66,27 +75,77 @@ def save_model(model: Any, path: str | os.PathLike, *, provenance: dict[str, Any
 def load_model(path: str | os.PathLike) -> Any:
     """Read a model file written by `save_model`; raise ValueError naming the file if it is not one."""
     path = Path(path)
+    document = read_model_document(path)
+    kind, payload = document["kind"], document["payload"]
     try:
-        document = json.loads(path.read_text())
+        return model_class(kind).from_payload(payload)
+    except (ValueError, TypeError) as error:
+        raise ValueError(f"{path}: invalid {kind} model ({_one_line(error)}); refit the model") from None
+
+
+def read_model_document(path: str | os.PathLike) -> dict[str, Any]:
+    """The checked JSON document of a model file (format, version, kind, checksum; the payload not yet
+    validated), with its provenance. ValueError naming the file otherwise.
+
+    Refused before parsing: a file larger than MAX_FILE_BYTES. Refused while parsing: NaN, Infinity
+    and numbers beyond the float range (JSON has none; a finite model never needs them).
+    """
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise ValueError(f"{path}: {size / 2**20:.0f} MB, more than the {MAX_FILE_BYTES // 2**20} MB a model file "
+                             "may hold; pass a model written by dockxai")
+        available = available_memory()
+        if available is not None and size * JSON_PARSE > available:
+            raise ValueError(f"{path}: reading its {format_bytes(size)} would take about "
+                             f"{format_bytes(size * JSON_PARSE)} of memory, more than the {format_bytes(available)} "
+                             "available; free memory and rerun")
+        document = json.loads(path.read_bytes(), parse_constant=_refuse_constant, parse_float=_finite_float)
     except FileNotFoundError:
         raise ValueError(f"{path}: model file not found; fit the model first") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise ValueError(f"{path}: not a JSON model file ({error}); refit the model") from None
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as error:
+        raise ValueError(f"{path}: not a JSON model file ({_one_line(error)}); refit the model") from None
+    except _NotFinite as error:
+        raise ValueError(f"{path}: holds {error}, not a finite number; refit the model") from None
     if not isinstance(document, dict) or document.get("format") != FORMAT:
         raise ValueError(f"{path}: not a {FORMAT} file; pass a model written by dockxai")
     if set(document) != _DOCUMENT_KEYS:
         raise ValueError(f"{path}: model document keys {sorted(document)} are not {sorted(_DOCUMENT_KEYS)}; refit the model")
-    if document["version"] != VERSION:
-        raise ValueError(f"{path}: model file version {document['version']!r} is not {VERSION}; refit with this dockxai")
+    version = document["version"]
+    if type(version) is int and version > VERSION:
+        raise ValueError(f"{path}: model file version {version} was written by a newer dockxai (this one reads version "
+                         f"{VERSION}); upgrade dockxai or refit the model with this one")
+    if type(version) is not int or version != VERSION:
+        raise ValueError(f"{path}: model file version {version!r} is not {VERSION}; refit with this dockxai")
     kind, payload = document["kind"], document["payload"]
-    if kind not in MODEL_KINDS:
+    if not isinstance(kind, str) or kind not in MODEL_KINDS:
         raise ValueError(f"{path}: unknown model kind {kind!r}; known kinds: {', '.join(MODEL_KINDS)}")
     if not isinstance(payload, dict) or checksum(kind, payload) != document["checksum"]:
         raise ValueError(f"{path}: checksum mismatch, the file was changed after it was saved; refit the model")
-    try:
-        return model_class(kind).from_payload(payload)
-    except ValueError as error:
-        raise ValueError(f"{path}: invalid {kind} model ({error}); refit the model") from None
+    if not isinstance(document["provenance"], dict):
+        raise ValueError(f"{path}: provenance must be a JSON object; refit the model")
+    return document
+
+
+class _NotFinite(ValueError):
+    pass
+
+
+def _refuse_constant(name: str) -> None:
+    raise _NotFinite(name)
+
+
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise _NotFinite(text)
+    return value
+
+
+def _one_line(error: Exception) -> str:
+    text = str(error).strip()
+    return text.splitlines()[0] if text else type(error).__name__
 
 
 def export_text(

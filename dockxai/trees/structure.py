@@ -20,6 +20,10 @@ from dockxai.trees.routing import LEAF, apply_rows, predict_rows  # LEAF (-1) ma
 SCHEMA_VERSION = 1
 """Version of the `to_dict` layout; `from_dict` rejects any other."""
 
+MAX_NODES = 2**20
+"""Most nodes `from_dict` accepts, checked before any array is made: more than a tree of the fit
+commands grows (an ORT of depth 20 with 20 samples per leaf would need over 10^7 training rows)."""
+
 _INTEGER_FIELDS = ("children_left", "children_right", "feature", "n_node_samples")
 _DICT_KEYS = frozenset(
     {"version", "n_features", "n_outputs", "threshold", "intercept", "coef", *_INTEGER_FIELDS}
@@ -144,6 +148,9 @@ class TreeArrays:
                              "re-export it with this version of dockxai")
         n_features = _count(document, "n_features")
         n_outputs = _count(document, "n_outputs")
+        n_nodes = len(_as_list(document, "children_left"))
+        if n_nodes > MAX_NODES:
+            raise ValueError(f"tree dict has {n_nodes} nodes, more than the {MAX_NODES} a tree may have")
         integers = {name: _integer_array(document, name) for name in _INTEGER_FIELDS}
         n_nodes = integers["children_left"].shape[0]
         threshold = _float_array(
