@@ -133,4 +133,5 @@ def test_an_interrupted_collect_leaves_no_file_and_says_so(agent_path, tmp_path,
     monkeypatch.setattr(stage, "rollout", interrupted)
     code, _, stderr = run_cli("--data-dir", str(tmp_path), "collect", "--agent", str(agent_path), "--episodes", "3")
     assert code == 130 and "interrupted; no partial output was kept" in stderr
-    assert list(tmp_path.iterdir()) == []
+    assert [p.name for p in tmp_path.iterdir()] in ([], [".locks"])  # the lock folder stays; see docs/faults.md
+    assert not list(tmp_path.glob(".locks/*.json"))

@@ -49,7 +49,7 @@ def test_an_empty_table_is_written_with_the_schema_kinds(tmp_path):
 def test_a_data_directory_that_cannot_be_made_is_one_line(tmp_path):
     (tmp_path / "file").write_text("not a folder")
     data = DataDir(tmp_path / "file" / "data")
-    with pytest.raises(DockxaiError, match=r"cannot create the folder .*file/data .*; pass --data-dir a folder you can write to"):
+    with pytest.raises(DockxaiError, match=r"file is a file, not a folder; pass --data-dir a folder you can write to"):
         data.episodes.write(episodes_table(), provenance("collect"))
 
 

@@ -30,10 +30,11 @@ from dockxai.trees.structure import LEAF, TreeArrays
 
 FORMAT = "dockxai-model"
 VERSION = 1
-MAX_FILE_BYTES = 256 * 2**20
+MAX_FILE_BYTES = 64 * 2**20
 """Largest model file `save_model` writes and `load_model` reads (checked before reading): an ORT of
-about 600 000 nodes, an LMT of five outputs of about 150 000. `load_model` also refuses a file whose
-parsing would not fit in the available memory (`dockxai.memory`)."""
+over 100 000 nodes, an LMT of five outputs of over 30 000, where the study's trees take kilobytes.
+`load_model` also refuses a file whose parsing would not fit in the available memory
+(`dockxai.memory`), and a tree of more than `dockxai.trees.structure.MAX_NODES` nodes."""
 
 _DOCUMENT_KEYS = frozenset({"format", "version", "kind", "payload", "provenance", "checksum"})
 

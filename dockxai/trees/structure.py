@@ -20,9 +20,10 @@ from dockxai.trees.routing import LEAF, apply_rows, predict_rows  # LEAF (-1) ma
 SCHEMA_VERSION = 1
 """Version of the `to_dict` layout; `from_dict` rejects any other."""
 
-MAX_NODES = 2**20
-"""Most nodes `from_dict` accepts, checked before any array is made: more than a tree of the fit
-commands grows (an ORT of depth 20 with 20 samples per leaf would need over 10^7 training rows)."""
+MAX_NODES = 2**18
+"""Most nodes `from_dict` accepts, checked before any array is made: more than a model file of
+`dockxai.trees.export.MAX_FILE_BYTES` holds, and more than the fit commands grow (an ORT of depth
+20 with 20 samples per leaf reaches it only on over 2.6 million training rows)."""
 
 _INTEGER_FIELDS = ("children_left", "children_right", "feature", "n_node_samples")
 _DICT_KEYS = frozenset(
