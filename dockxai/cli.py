@@ -424,5 +424,6 @@ def _install(signum: int, handler: Any) -> Any:
 
 
 def _fail(message: str, code: int) -> None:
+    message = " ".join(message.split())  # one line, whatever a message quotes
     print(f"dockxai: error: {message}", file=sys.stderr)
     sys.exit(code)

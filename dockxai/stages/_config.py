@@ -65,7 +65,7 @@ def parse_numbers(name: str, text: str, example: str) -> tuple[float, ...]:
     try:
         return tuple(float(part) for part in parts)
     except ValueError:
-        raise DockxaiError(f"{flag(name)} '{text}' is not a comma list of numbers; pass e.g. {example}") from None
+        raise DockxaiError(f"{flag(name)} {text!r} is not a comma list of numbers; pass e.g. {example}") from None
 
 
 def parse_names(text: str) -> tuple[str, ...]:

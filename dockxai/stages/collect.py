@@ -73,10 +73,13 @@ def parse_split(text: str) -> tuple[float, float, float]:
     except ValueError:
         values = ()
     if len(values) != 3 or any(v < 0 for v in values) or not np.isfinite(values).all():
-        raise DockxaiError(f"--split '{text}' is not three non-negative numbers train/validation/test, e.g. 80/5/15")
+        raise DockxaiError(f"--split {text!r} is not three non-negative numbers train/validation/test, e.g. 80/5/15")
     total = sum(values)
     if total <= 0:
-        raise DockxaiError(f"--split '{text}' sums to zero; give e.g. 80/5/15")
+        raise DockxaiError(f"--split {text!r} sums to zero; give e.g. 80/5/15")
+    if not np.isfinite(total):  # numbers so large that their sum overflows: scale them down first
+        values = tuple(v / max(values) for v in values)
+        total = sum(values)
     return tuple(100.0 * v / total for v in values)
 
 

@@ -74,7 +74,7 @@ def parse_pose(text: str) -> tuple[float, ...]:
     except ValueError:
         values = ()
     if len(values) != 6:
-        raise DockxaiError(f"--pose needs 6 comma-separated numbers x,y,psi,u,v,r, got '{text}'")
+        raise DockxaiError(f"--pose needs 6 comma-separated numbers x,y,psi,u,v,r, got {text!r}")
     return values
 
 
@@ -291,7 +291,7 @@ def parse_replacement(text: str, library: ModelLibrary, best_depths: Callable[[s
     for part in filter(None, (p.strip() for p in text.split(","))):
         match = re.fullmatch(r"(\w+)=([\w-]+)(?::(\w+))?", part)
         if not match:
-            raise DockxaiError(f"--replace '{part}' is not ACTION=KIND[:DEPTH], e.g. f3=ort:8, all=ort:best, all=lmt")
+            raise DockxaiError(f"--replace {part!r} is not ACTION=KIND[:DEPTH], e.g. f3=ort:8, all=ort:best, all=lmt")
         target, kind, depth_text = match.groups()
         actions = ACTION_COLUMNS if target == "all" else (target,)
         if target != "all" and target not in ACTION_COLUMNS:
