@@ -21,7 +21,9 @@ and the command that rewrites it.
 Every table is Parquet. Its metadata key `dockxai` holds a JSON provenance record:
 `stage`, `parameters`, `seed`, `dockxai_version`, `created` (UTC) and `inputs` (file name -> SHA-256 of
 the files it was made from). `dockxai.storage.read_provenance(path)` returns it. Files are written to
-a temporary name and renamed, so an interrupted stage leaves no half-written file.
+a temporary name and renamed, so an interrupted stage leaves no half-written file. A table may hold
+columns beyond those listed (they are read and ignored), and a table written by an older dockxai is
+read when it has every listed column; see [faults.md](faults.md) for what each bad file gets.
 
 Units: states `x_tilde, y_tilde` (m, body frame, towards the berth), `l` (1 on the step the hull
 touches land), `u, v` (m/s), `r` (rad/s), `d_obs` (m), `psi_tilde_obs, psi_tilde` (rad); pose
@@ -39,8 +41,12 @@ def reference() -> str:
     """The Markdown text of docs/schemas.md."""
     lines = [INTRODUCTION]
     for spec in TABLES.values():
-        lines += [f"## {_placeholders(spec.pattern)} (`{_placeholders(spec.made_by)}`)", "", spec.about, "",
-                  "| column | type | meaning |", "|---|---|---|"]
+        lines += [f"## {_placeholders(spec.pattern)} (`{_placeholders(spec.made_by)}`)", "", spec.about, ""]
+        rules = ([f"each ({', '.join(spec.unique)}) appears once"] if spec.unique else []) + [
+            f"`{name}` is one of {', '.join(values)}" for name, values in spec.choices]
+        if rules:
+            lines += [f"Checked on reading: {'; '.join(rules)}.", ""]
+        lines += ["| column | type | meaning |", "|---|---|---|"]
         lines += [f"| {group.title} | {TYPES[group.kind]} | {group.meaning} |" for group in spec.columns]
         lines.append("")
     lines += ["## Other files", "", "| path | written by | what |", "|---|---|---|"]
