@@ -23,6 +23,7 @@ import pandas as pd
 from dockxai.dataset import SPLITS, assign_splits, cut_at_docking, episodes_frame, first_docked_seconds, summary_table
 from dockxai.errors import DockxaiError
 from dockxai.layout import DataDir
+from dockxai.memory import require, rollout_footprint
 from dockxai.progress import progress_bar
 from dockxai.stages._config import at_least, check_agent, check_phase
 from dockxai.stages._output import Output, ResultTable
@@ -72,10 +73,13 @@ def parse_split(text: str) -> tuple[float, float, float]:
     except ValueError:
         values = ()
     if len(values) != 3 or any(v < 0 for v in values) or not np.isfinite(values).all():
-        raise DockxaiError(f"--split '{text}' is not three non-negative numbers train/validation/test, e.g. 80/5/15")
+        raise DockxaiError(f"--split {text!r} is not three non-negative numbers train/validation/test, e.g. 80/5/15")
     total = sum(values)
     if total <= 0:
-        raise DockxaiError(f"--split '{text}' sums to zero; give e.g. 80/5/15")
+        raise DockxaiError(f"--split {text!r} sums to zero; give e.g. 80/5/15")
+    if not np.isfinite(total):  # numbers so large that their sum overflows: scale them down first
+        values = tuple(v / max(values) for v in values)
+        total = sum(values)
     return tuple(100.0 * v / total for v in values)
 
 
@@ -113,6 +117,9 @@ def run(config: Config, data: DataDir, *, force: bool = False, quiet: bool = Fal
     parameters = {**config.parameters(), "agent_sha256": agent.sha256}
     if episodes.exists() and not force and _existing_matches(episodes.path, episodes.provenance(), parameters):
         return Summary(episodes.path, summary_table(episodes.read()), True)
+    require(rollout_footprint(f"collect --episodes {config.episodes} --seconds {config.seconds}", recorded=True,
+                              episodes=config.episodes, seconds=config.seconds,
+                              fix=f"at most --episodes {{largest}} fits at --seconds {config.seconds}"))
     rng = np.random.default_rng(config.seed)
     eta, nu, target = start_region(config.phase).sample(rng, config.episodes)
     splits = assign_splits(config.episodes, config.split, rng)

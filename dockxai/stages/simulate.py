@@ -21,6 +21,7 @@ import pandas as pd
 from dockxai import ACTION_COLUMNS, POSE_COLUMNS, STATE_COLUMNS
 from dockxai.errors import DockxaiError
 from dockxai.layout import MODEL_KINDS, DataDir
+from dockxai.memory import RECORDED_VESSEL_SECOND, Footprint, require, rollout_footprint
 from dockxai.progress import progress_bar
 from dockxai.stages._config import at_least, check_agent, check_phase
 from dockxai.stages._output import Output, ResultTable, difference, rate, seconds
@@ -73,7 +74,7 @@ def parse_pose(text: str) -> tuple[float, ...]:
     except ValueError:
         values = ()
     if len(values) != 6:
-        raise DockxaiError(f"--pose needs 6 comma-separated numbers x,y,psi,u,v,r, got '{text}'")
+        raise DockxaiError(f"--pose needs 6 comma-separated numbers x,y,psi,u,v,r, got {text!r}")
     return values
 
 
@@ -146,6 +147,11 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> EpisodeSummary
     from dockxai.agent.policy import load_policy, use_one_thread
     from dockxai.evaluation.models import GroupedController, ModelLibrary
 
+    if config.episodes is not None:
+        require(rollout_footprint(f"simulate --episodes {config.episodes}", episodes=config.episodes,
+                                  seconds=config.seconds, groups=2 if config.replace else 1))
+    else:
+        require(Footprint(f"simulate --seconds {config.seconds}", "--seconds", config.seconds, RECORDED_VESSEL_SECOND))
     agent = load_policy(config.agent)
     use_one_thread()
     controller, label = agent.policy.act, "agent"
@@ -285,7 +291,7 @@ def parse_replacement(text: str, library: ModelLibrary, best_depths: Callable[[s
     for part in filter(None, (p.strip() for p in text.split(","))):
         match = re.fullmatch(r"(\w+)=([\w-]+)(?::(\w+))?", part)
         if not match:
-            raise DockxaiError(f"--replace '{part}' is not ACTION=KIND[:DEPTH], e.g. f3=ort:8, all=ort:best, all=lmt")
+            raise DockxaiError(f"--replace {part!r} is not ACTION=KIND[:DEPTH], e.g. f3=ort:8, all=ort:best, all=lmt")
         target, kind, depth_text = match.groups()
         actions = ACTION_COLUMNS if target == "all" else (target,)
         if target != "all" and target not in ACTION_COLUMNS:
