@@ -249,8 +249,10 @@ def test_each_scenario_shows_the_leaf_that_gave_the_action(tiny_study):
             expected = np.full((len(states), len(ACTION_COLUMNS)), np.nan)
             expected[:, ACTION_COLUMNS.index(action)] = normalized
             acted = np.array(scenario["controller"][action][:-1], dtype=float)  # the last state takes no action
+            # the page rounds states, coefficients and actions to a few significant digits
+            scale = max(float(np.abs(acted).max()), 1e-9)
             np.testing.assert_allclose(physical_actions(expected)[:-1, ACTION_COLUMNS.index(action)], acted,
-                                       rtol=1e-3, atol=1e-3, err_msg=f"{name} {action}")
+                                       rtol=1e-3, atol=5e-3 * scale, err_msg=f"{name} {action}")
 
 
 def test_configurations_name_the_trees_that_drive_them(tiny_study):
