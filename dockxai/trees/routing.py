@@ -15,17 +15,23 @@ LEAF = -1
 
 
 @njit(cache=True, nogil=True)
+def _leaf_of(X, row, children_left, children_right, feature, threshold):
+    """The leaf that row `row` of X reaches from the root."""
+    node = 0
+    while children_left[node] != LEAF:
+        if X[row, feature[node]] <= threshold[node]:
+            node = children_left[node]
+        else:
+            node = children_right[node]
+    return node
+
+
+@njit(cache=True, nogil=True)
 def apply_rows(X, children_left, children_right, feature, threshold):
     """(n,) int64 leaf id of each row of X (n, p)."""
     leaves = np.empty(X.shape[0], dtype=np.int64)
     for row in range(X.shape[0]):
-        node = 0
-        while children_left[node] != LEAF:
-            if X[row, feature[node]] <= threshold[node]:
-                node = children_left[node]
-            else:
-                node = children_right[node]
-        leaves[row] = node
+        leaves[row] = _leaf_of(X, row, children_left, children_right, feature, threshold)
     return leaves
 
 
@@ -36,12 +42,7 @@ def predict_rows(X, children_left, children_right, feature, threshold, intercept
     k = intercept.shape[1]
     prediction = np.empty((n, k))
     for row in range(n):
-        node = 0
-        while children_left[node] != LEAF:
-            if X[row, feature[node]] <= threshold[node]:
-                node = children_left[node]
-            else:
-                node = children_right[node]
+        node = _leaf_of(X, row, children_left, children_right, feature, threshold)
         for output in range(k):
             value = intercept[node, output]
             for j in range(p):
