@@ -215,14 +215,19 @@ def export_graphviz(
     return "\n".join(lines) + "\n"
 
 
+def _hyperplane_parts(model: Any, feature_names: list[str] | None, output_names: list[str] | None):
+    """(weights, offsets, intercept, coef, depth, feature names, output name) of a hyperplane tree, raw units."""
+    weights, offsets = model.raw_splits()
+    intercept, coef = model.raw_leaves()
+    features = _names(feature_names, getattr(model, "feature_names_in_", None), "x", weights.shape[1], "feature_names")
+    output = _names(output_names, getattr(model, "output_names_", None), "y", 1, "output_names")[0]
+    return weights, offsets, intercept, coef, coef.shape[1], features, output
+
+
 def _hyperplane_text(model: Any, feature_names: list[str] | None, output_names: list[str] | None,
                      precision: int) -> str:
     """export_text of a fixed-depth hyperplane tree in heap order (children of l: 2l + 1, 2l + 2)."""
-    weights, offsets = model.raw_splits()
-    intercept, coef = model.raw_leaves()
-    depth = coef.shape[1]
-    features = _names(feature_names, getattr(model, "feature_names_in_", None), "x", weights.shape[1], "feature_names")
-    output = _names(output_names, getattr(model, "output_names_", None), "y", 1, "output_names")[0]
+    weights, offsets, intercept, coef, depth, features, output = _hyperplane_parts(model, feature_names, output_names)
     lines = ["# h_l = a_l . x - b_l at node l (raw units, |a_l| = 1); a row goes left where h_l < 0"]
 
     def walk(node: int, level: int, path: list[int]) -> None:
@@ -245,11 +250,7 @@ def _hyperplane_text(model: Any, feature_names: list[str] | None, output_names: 
 def _hyperplane_graphviz(model: Any, feature_names: list[str] | None, output_names: list[str] | None,
                          precision: int) -> str:
     """export_graphviz of a fixed-depth hyperplane tree; node ids are heap ids."""
-    weights, offsets = model.raw_splits()
-    intercept, coef = model.raw_leaves()
-    depth = coef.shape[1]
-    features = _names(feature_names, getattr(model, "feature_names_in_", None), "x", weights.shape[1], "feature_names")
-    output = _names(output_names, getattr(model, "output_names_", None), "y", 1, "output_names")[0]
+    weights, offsets, intercept, coef, depth, features, output = _hyperplane_parts(model, feature_names, output_names)
     lines = ["digraph Tree {", 'node [shape=box, fontname="helvetica"];', 'edge [fontname="helvetica"];']
     n_internal = 2**depth - 1
     for node in range(n_internal):
