@@ -10,8 +10,9 @@ from sklearn.linear_model import Lasso
 from sklearn.metrics import r2_score
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
-from dockxai.trees import LEAF, LinearModelTreeRegressor, export_text, load_model, ort, save_model
+from dockxai.trees import LEAF, LinearModelTreeRegressor, export_text, load_model, save_model
 from dockxai.trees.ort import OptimalTreeRegressor
+from dockxai.trees.ort import search as ort_search
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 from synthetic import docking_like  # noqa: E402
@@ -103,7 +104,7 @@ def test_every_accepted_move_lowers_the_objective_and_rows_sit_where_apply_sends
     X_val, Y_val = docking_like(500, seed=5)
     regression_lambda = 1e-3
     checked = []
-    accept = ort._LocalSearch._accept
+    accept = ort_search._LocalSearch._accept
 
     def checked_accept(search, node, change, changed):
         before = search.objective
@@ -115,7 +116,7 @@ def test_every_accepted_move_lowers_the_objective_and_rows_sit_where_apply_sends
         assert fresh < before
         checked.append(fresh)
 
-    monkeypatch.setattr(ort._LocalSearch, "_accept", checked_accept)
+    monkeypatch.setattr(ort_search._LocalSearch, "_accept", checked_accept)
     model = OptimalTreeRegressor(max_depth=3, regression_lambda=regression_lambda, n_restarts=2, random_state=1)
     model.fit(X, Y[:, 0], X_val, Y_val[:, 0])
     assert len(checked) > 10  # greedy growth, local search moves and the final search were all checked

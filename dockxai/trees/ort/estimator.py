@@ -1,0 +1,270 @@
+"""`OptimalTreeRegressor`: the scikit-learn estimator over the local search."""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+from numbers import Integral, Real
+from typing import Any, ClassVar
+
+import numpy as np
+from joblib import Parallel, delayed
+from sklearn.base import BaseEstimator, RegressorMixin, _fit_context
+from sklearn.utils import check_random_state
+from sklearn.utils._param_validation import Interval, StrOptions
+from sklearn.utils.validation import check_is_fitted, validate_data
+
+from dockxai.trees.export import payload_count, payload_estimator, payload_header, payload_names
+from dockxai.trees.ort.kernels import bin_features, quantile_bin_edges
+from dockxai.trees.ort.pruning import _pruning_path, _PruningPath
+from dockxai.trees.ort.search import _LocalSearch, _Problem, _Structure
+from dockxai.trees.structure import TreeArrays
+
+_PAYLOAD_KEYS = ("params", "n_features_in", "feature_names_in", "n_outputs", "output_names", "cp", "objective", "tree")
+
+
+class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
+    """Optimal regression tree with univariate splits and lasso leaves (ORT-L), by local search.
+
+    Parameters
+    ----------
+    max_depth : int, default=4
+        Largest depth of a leaf (the root has depth 0).
+    min_samples_leaf : int, default=20
+        Fewest training rows a leaf may hold.
+    cp : float or "auto", default="auto"
+        Complexity parameter: objective cost of one split. "auto" tunes it on validation data by
+        complexity pruning across restarts (pass `X_val`, `y_val` to `fit`, else a
+        `validation_fraction` of the rows is held out for it and the tree is fit on the rest).
+    regression_lambda : float, default=1e-4
+        Weight in the objective of the L1 norm of each leaf's coefficients, taken on the features
+        scaled to unit training variance (so that it does not depend on their units).
+    n_restarts : int, default=10
+        Restarts of the local search. Restart 0 starts from the plain greedy tree, the others
+        from greedy trees that choose each split among k random features (k drawn from 1..p-1
+        per restart). The best tree is then searched once more at `cp_`.
+    max_bins : int, default=64
+        Thresholds per feature (quantile bin edges), at most 255.
+    validation_fraction : float, default=0.2
+        Share of the rows held out to tune cp when cp="auto" and no validation data is passed.
+    random_state : int, RandomState or None, default=None
+        Seed of the start trees, node orders and hold-out; the fit is the same for every n_jobs.
+    n_jobs : int or None, default=None
+        Restarts run in parallel over this many processes (joblib; -1: all cores).
+
+    Attributes
+    ----------
+    tree_ : TreeArrays
+        The fitted tree in raw input units (the model trains on raw units, so `raw_tree()` is it).
+    cp_ : float
+        The cp the tree was finally searched with.
+    objective_ : float
+        Training objective of the fitted tree at `cp_`.
+    baseline_sse_ : float
+        L_hat: training SSE of the mean predictor.
+    restart_objectives_ : ndarray of shape (n_restarts,)
+        Objective of each restart's locally optimal tree at its search cp (0 when cp="auto").
+    cp_path_, validation_r2_path_ : ndarray
+        With cp="auto": the pruning sequence of the chosen restart, the cp at which each of its
+        trees becomes optimal and that tree's validation R^2.
+    bin_edges_ : list of ndarray
+        The candidate thresholds of each feature.
+    n_features_in_, feature_names_in_, n_outputs_, output_names_
+        As in scikit-learn; `output_names_` is [y.name] for a named pandas Series, else None.
+    """
+
+    model_kind: ClassVar[str] = "ort"
+    _parameter_constraints: ClassVar[dict[str, list[Any]]] = {
+        "max_depth": [Interval(Integral, 1, 30, closed="both")],
+        "min_samples_leaf": [Interval(Integral, 1, None, closed="left")],
+        "cp": [StrOptions({"auto"}), Interval(Real, 0, None, closed="left")],
+        "regression_lambda": [Interval(Real, 0, None, closed="left")],
+        "n_restarts": [Interval(Integral, 1, None, closed="left")],
+        "max_bins": [Interval(Integral, 2, 255, closed="both")],
+        "validation_fraction": [Interval(Real, 0, 1, closed="neither")],
+        "random_state": ["random_state"],
+        "n_jobs": [Integral, None],
+    }
+
+    def __init__(
+        self,
+        *,
+        max_depth: int = 4,
+        min_samples_leaf: int = 20,
+        cp: float | str = "auto",
+        regression_lambda: float = 1e-4,
+        n_restarts: int = 10,
+        max_bins: int = 64,
+        validation_fraction: float = 0.2,
+        random_state: int | np.random.RandomState | None = None,
+        n_jobs: int | None = None,
+    ):
+        self.max_depth = max_depth
+        self.min_samples_leaf = min_samples_leaf
+        self.cp = cp
+        self.regression_lambda = regression_lambda
+        self.n_restarts = n_restarts
+        self.max_bins = max_bins
+        self.validation_fraction = validation_fraction
+        self.random_state = random_state
+        self.n_jobs = n_jobs
+
+    @_fit_context(prefer_skip_nested_validation=True)
+    def fit(self, X: Any, y: Any, X_val: Any = None, y_val: Any = None) -> OptimalTreeRegressor:
+        """Fit on raw features X (n, p) and target y (n,); X_val, y_val tune cp when cp="auto"."""
+        output_name = getattr(y, "name", None)
+        X, y = validate_data(self, X, y, y_numeric=True, dtype=np.float64, ensure_min_samples=2)
+        rng = check_random_state(self.random_state)
+        if self.cp == "auto":
+            X, y, X_val, y_val = self._validation_split(X, y, X_val, y_val, rng)
+        elif X_val is not None or y_val is not None:
+            raise ValueError("X_val, y_val tune cp; pass them only with cp='auto'")
+        self.n_outputs_ = 1
+        self.output_names_ = None if output_name is None else [str(output_name)]
+        problem = self._problem(X, y)
+        validation = None if X_val is None else problem.prepare(X_val, y_val)
+        search_cp = 0.0 if self.cp == "auto" else float(self.cp)
+        seeds = rng.randint(np.iinfo(np.int32).max, size=self.n_restarts + 1)
+        p = X.shape[1]
+        start_features = [p, *rng.randint(1, max(p, 2), size=self.n_restarts - 1)]
+        results = Parallel(n_jobs=self.n_jobs)(
+            delayed(_restart)(problem, search_cp, int(seed), features, validation)
+            for seed, features in zip(seeds[:-1], start_features)
+        )
+        self.restart_objectives_ = np.array([result.objective for result in results])
+        if validation is None:
+            self.cp_ = search_cp
+            structure = results[int(np.argmin(self.restart_objectives_))].structure
+        else:
+            structure = self._choose_pruned_tree(results, validation[1])
+        final = _LocalSearch.from_structure(problem, self.cp_, int(seeds[-1]), structure)
+        final.run()
+        self.objective_ = final.objective
+        self.tree_ = final.tree_arrays()
+        return self
+
+    def _validation_split(self, X: np.ndarray, y: np.ndarray, X_val: Any, y_val: Any,
+                          rng: np.random.RandomState) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(X, y, X_val, y_val): the given validation data checked, or a held-out share of X."""
+        if (X_val is None) != (y_val is None):
+            raise ValueError("pass both X_val and y_val, or neither (then a validation_fraction is held out)")
+        if X_val is not None:
+            return (X, y, *validate_data(self, X_val, y_val, y_numeric=True, dtype=np.float64, reset=False))
+        order = rng.permutation(X.shape[0])
+        n_val = int(round(self.validation_fraction * X.shape[0]))
+        if not 1 <= n_val < X.shape[0]:
+            raise ValueError(f"{X.shape[0]} rows are too few to hold out a validation_fraction of "
+                             f"{self.validation_fraction}; pass X_val, y_val")
+        train, val = order[n_val:], order[:n_val]
+        return X[train], y[train], X[val], y[val]
+
+    def _problem(self, X: np.ndarray, y: np.ndarray) -> _Problem:
+        """Bins and standardized copies of the training data; sets bin_edges_ and baseline_sse_."""
+        self.bin_edges_ = quantile_bin_edges(X, self.max_bins)
+        self.baseline_sse_ = float(np.sum((y - y.mean()) ** 2))
+        mean, scale = X.mean(axis=0), X.std(axis=0)
+        scale[scale == 0] = 1.0
+        return _Problem(
+            Xs=np.ascontiguousarray((X - mean) / scale),
+            y=np.ascontiguousarray(y),
+            Xb=bin_features(X, self.bin_edges_),
+            n_bins=np.array([cuts.size + 1 for cuts in self.bin_edges_], dtype=np.int64),
+            penalty_weights=np.full(X.shape[1], float(self.regression_lambda)),
+            baseline_sse=self.baseline_sse_ if self.baseline_sse_ > 0 else 1.0,
+            max_depth=self.max_depth,
+            min_leaf=self.min_samples_leaf,
+            edges=self.bin_edges_,
+            mean=mean,
+            scale=scale,
+        )
+
+    def _choose_pruned_tree(self, results: list[_RestartResult], y_val: np.ndarray) -> _Structure:
+        """Across all restarts' pruning sequences, the tree with the least validation SSE (ties:
+        fewer splits, then the earlier restart); sets cp_ and the chosen path's attributes."""
+        candidates = [
+            (float(path.validation_sse[k]), int(path.n_splits[k]), restart, k)
+            for restart, path in enumerate(result.path for result in results)
+            for k in range(path.cp.size)
+        ]
+        _, _, restart, k = min(candidates)
+        path = results[restart].path
+        self.cp_ = path.representative_cp(k)
+        self.cp_path_ = path.cp
+        total = float(np.sum((y_val - y_val.mean()) ** 2))
+        self.validation_r2_path_ = 1.0 - path.validation_sse / (total if total > 0 else 1.0)
+        return path.structure.pruned(path.pruned[:k])
+
+    def predict(self, X: Any) -> np.ndarray:
+        """(n,) predictions for raw features X (n, p)."""
+        check_is_fitted(self, "tree_")
+        X = validate_data(self, X, reset=False, dtype=np.float64)
+        return self.tree_.predict(X)[:, 0]
+
+    def raw_tree(self) -> TreeArrays:
+        """The tree in raw input units: `tree_` itself, since the model trains on raw units."""
+        check_is_fitted(self, "tree_")
+        return self.tree_
+
+    def raw_tree_(self) -> TreeArrays:
+        """Deprecated alias of `raw_tree()`."""
+        warnings.warn("raw_tree_() is deprecated; call raw_tree()", DeprecationWarning, stacklevel=2)
+        return self.raw_tree()
+
+    def to_payload(self) -> dict[str, Any]:
+        """JSON-able dict with everything needed to predict (see dockxai.trees.export)."""
+        check_is_fitted(self, "tree_")
+        return {
+            **payload_header(self),
+            "n_outputs": 1,
+            "output_names": self.output_names_,
+            "cp": float(self.cp_),
+            "objective": float(self.objective_),
+            "tree": self.tree_.to_dict(),
+        }
+
+    @classmethod
+    def from_payload(cls, payload: dict[str, Any]) -> OptimalTreeRegressor:
+        """A fitted estimator from `to_payload` output; ValueError if the payload is malformed."""
+        model = payload_estimator(cls, payload, _PAYLOAD_KEYS)
+        model._validate_params()
+        n_features = payload_count(payload, "n_features_in")
+        if payload_count(payload, "n_outputs") != 1:
+            raise ValueError("payload field 'n_outputs' must be 1: an ORT predicts one output")
+        feature_names = payload_names(payload, "feature_names_in", n_features)
+        for name in ("cp", "objective"):
+            value = payload[name]
+            if not isinstance(value, Real) or isinstance(value, bool) or not math.isfinite(value):
+                raise ValueError(f"payload field {name!r} must be a finite number, got {value!r}")
+        tree = TreeArrays.from_dict(payload["tree"])
+        if (tree.n_features, tree.n_outputs) != (n_features, 1):
+            raise ValueError(f"tree reads {tree.n_features} features into {tree.n_outputs} outputs, "
+                             f"payload says {n_features} into 1")
+        model.n_features_in_ = n_features
+        if feature_names is not None:
+            model.feature_names_in_ = np.asarray(feature_names, dtype=object)
+        model.n_outputs_ = 1
+        model.output_names_ = payload_names(payload, "output_names", 1)
+        model.cp_ = float(payload["cp"])
+        model.objective_ = float(payload["objective"])
+        model.tree_ = tree
+        return model
+
+
+@dataclass(frozen=True)
+class _RestartResult:
+    """A restart's locally optimal tree, its objective, and its pruning path (with validation)."""
+
+    structure: _Structure
+    objective: float
+    path: _PruningPath | None
+
+
+def _restart(problem: _Problem, cp: float, seed: int, features_per_split: int,
+             validation: tuple[np.ndarray, np.ndarray, np.ndarray] | None) -> _RestartResult:
+    """Grow a randomized greedy tree, run the local search on it, prune it if validating."""
+    search = _LocalSearch(problem, cp, seed)
+    search.grow_greedy(features_per_split)
+    search.run()
+    path = None if validation is None else _pruning_path(search, validation)
+    return _RestartResult(search.structure(), search.objective, path)
