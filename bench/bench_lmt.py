@@ -3,8 +3,9 @@
 Peers: LightGBM with `linear_tree=True` (one booster per action, one tree of 681 leaves, learning
 rate 1 so the single tree is the whole model) and scikit-learn CART with 681 leaves followed by an
 ordinary least squares fit in every leaf. All three get the same minimum leaf size and one thread.
-The LMT runs twice: with its defaults and with `n_thresholds=32` (random thresholds, the
-thesis' setting), so one run shows what the threshold search costs and gains.
+The LMT runs twice: with its defaults (every bin edge a candidate threshold) and with
+`n_thresholds=32` (random thresholds, the thesis' setting), so one run shows what the full
+threshold search costs and gains.
 Data: the train/test splits of `--data-dir DIR/episodes.parquet` (default data/) if it exists,
 otherwise the synthetic stand-in of the same shape (194k x 9 -> 5). Then a sharp piecewise-linear
 map (4 linear regions, 8 leaves) where a threshold missed costs accuracy. Target: LMT fit

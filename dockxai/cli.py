@@ -223,6 +223,7 @@ def fit_ort_command(
     max_depth: int = option(fit_ort.Config, "max_depth"),
     lambdas: str = option(fit_ort.Config, "lambdas", default=number_list(fit_ort.Config.lambdas)),
     restarts: int = option(fit_ort.Config, "restarts"),
+    deep_restarts: int = option(fit_ort.Config, "deep_restarts"),
     jobs: int = option(fit_ort.Config, "jobs"),
     episodes_table: str = option(fit_ort.Config, "episodes_table"),
     refit: bool = typer.Option(False, help="Fit every depth again, even those a previous run finished for the same "
@@ -232,7 +233,8 @@ def fit_ort_command(
     (with --episodes-table until-docked: models/ort-untildocked/... and metrics/ort-untildocked_ACTION.parquet).
     A rerun keeps the depths an interrupted run finished for the same inputs and settings."""
     options = settings(context)
-    config = fit_ort.Config(action=action, max_depth=max_depth, restarts=restarts, jobs=jobs, seed=options.seed,
+    config = fit_ort.Config(action=action, max_depth=max_depth, restarts=restarts, deep_restarts=deep_restarts,
+                            jobs=jobs, seed=options.seed,
                             lambdas=parse_numbers("lambdas", lambdas, number_list(fit_ort.Config.lambdas)),
                             episodes_table=episodes_table.lower())
     run_stage(context, "fit-ort", config, lambda: fit_ort.run(config, options.data, quiet=options.quiet, refit=refit))

@@ -128,3 +128,17 @@ def test_lambdas_are_read_from_a_comma_list_and_checked():
         fit_ort.Config(lambdas=parse_numbers("lambdas", " , ", "1e-5,1e-4"))
     with pytest.raises(DockxaiError, match="--lambdas '1e-5,big' is not a comma list"):
         parse_numbers("lambdas", "1e-5,big", "1e-5,1e-4")
+
+
+def test_deep_restarts_apply_above_the_readable_depth_and_the_log_names_the_winning_restart(data_dir):
+    deep = fit_ort.READABLE_DEPTH + 1
+    log = fit(data_dir, action="f3", max_depth=deep, lambdas=(1e-4,), restarts=3, deep_restarts=1, jobs=1)["f3"]
+    assert log.set_index("depth")["restarts"].to_dict() == {d: 3 if d < deep else 1 for d in range(1, deep + 1)}
+    assert ((log["winning_restart"] >= 0) & (log["winning_restart"] < log["restarts"])).all()
+    for row in log.itertuples(index=False):
+        model = load_model(data_dir / "models" / "ort" / "f3" / f"depth_{row.depth}.json")
+        assert model.n_restarts == row.restarts
+    provenance = read_provenance(data_dir / "metrics" / "ort_f3.parquet")
+    assert provenance["parameters"]["deep_restarts"] == 1
+    with pytest.raises(DockxaiError, match="deep"):
+        fit_ort.Config(deep_restarts=0)

@@ -38,6 +38,9 @@ from dockxai.storage import file_hash, provenance
 DEPTH_LIMIT = 20
 """Deepest tree `fit-ort` accepts."""
 
+READABLE_DEPTH = 4
+"""Deepest tree fitted with `restarts`; deeper ones get `deep_restarts`."""
+
 
 @dataclass(frozen=True)
 class Config:
@@ -47,10 +50,13 @@ class Config:
     """Action to imitate: f1 f2 f3 a1 a2, or all."""
     max_depth: int = 10
     """Fit one tree for every depth 1..max-depth (at most 20)."""
-    lambdas: tuple[float, ...] = (1e-5, 1e-4, 5e-3, 1e-3)
-    """Lasso weights tried at every depth (comma list; thesis Table 3.4)."""
+    lambdas: tuple[float, ...] = (1e-6, 1e-5, 1e-4)
+    """Lasso weights tried at every depth (comma list). The thesis' grid (Table 3.4) was 1e-5, 1e-4,
+    5e-3, 1e-3; the two largest never gave the best validation R^2 on the docking data."""
     restarts: int = 4
-    """Local-search restarts per fit."""
+    """Local-search restarts per fit at depths 1-4, where trees are read."""
+    deep_restarts: int = 2
+    """Restarts per fit at depths 5 and deeper, where a fit costs most."""
     jobs: int = -1
     """Fits run in parallel over this many processes; -1: all cores. The files do not depend on it."""
     min_samples_leaf: int = 20
@@ -68,6 +74,7 @@ class Config:
         between("max_depth", self.max_depth, 1, DEPTH_LIMIT)
         check_penalties("lambdas", self.lambdas)
         at_least("restarts", self.restarts, 1)
+        at_least("deep_restarts", self.deep_restarts, 1)
         if self.jobs != -1 and self.jobs < 1:
             raise DockxaiError(f"--jobs must be -1 (all cores) or at least 1, got {self.jobs}")
         at_least("min_samples_leaf", self.min_samples_leaf, 1)
@@ -82,10 +89,15 @@ class Config:
         """The model kind written: `ort`, or `ort-untildocked` for the until-docked episodes."""
         return ORT_KINDS[self.episodes_table]
 
+    def restarts_at(self, depth: int) -> int:
+        """Local-search restarts of a fit of this depth."""
+        return self.restarts if depth <= READABLE_DEPTH else self.deep_restarts
+
     def settings(self) -> dict[str, Any]:
         """What the provenance of every file records (the action is added per file)."""
         settings = {"max_depth": self.max_depth, "lambdas": list(self.lambdas), "restarts": self.restarts,
-                    "min_samples_leaf": self.min_samples_leaf, "max_bins": self.max_bins}
+                    "deep_restarts": self.deep_restarts, "min_samples_leaf": self.min_samples_leaf,
+                    "max_bins": self.max_bins}
         return settings if self.episodes_table == "episodes" else {**settings, "episodes_table": self.episodes_table}
 
 
@@ -105,11 +117,12 @@ class Summary:
             rows = tuple(
                 (str(row.depth), f"{row.regression_lambda:g}", f"{row.cp:.3g}", str(row.n_leaves),
                  f"{row.validation_r2:.4f}", f"{row.test_mae:.4f}", f"{row.test_mse:.4f}", f"{row.test_r2:.4f}",
+                 f"{row.winning_restart + 1} of {row.restarts}",
                  f"{log.loc[log['depth'] == row.depth, 'fit_seconds'].sum():.1f}")
                 for row in log[log["chosen"]].itertuples(index=False))
             tables.append(ResultTable(f"{self.kind.upper()} {name}: best tree per depth (by validation R^2)",
                                       ("depth", "lambda", "cp", "leaves", "validation R^2", "test MAE", "test MSE",
-                                       "test R^2", "fit s"), rows, labels=0))
+                                       "test R^2", "restart won", "fit s"), rows, labels=0))
         return tables
 
 
@@ -176,6 +189,7 @@ def _finished_depths(data: DataDir, config: Config, action: str, inputs: dict[st
                                                                                      "regression_lambda", "cp")}))
 
     wanted = same({**config.settings(), "action": action})
+    needed = set(data.model_log(config.kind, action).spec.schema) - {"chosen"}
     finished = {}
     for depth in range(1, config.max_depth + 1):
         path = data.model(config.kind, action, depth)
@@ -191,7 +205,7 @@ def _finished_depths(data: DataDir, config: Config, action: str, inputs: dict[st
                 or not isinstance(record.get("parameters"), dict) or same(record["parameters"]) != wanted
                 or record["parameters"].get("depth") != depth or not isinstance(search, list)
                 or [row.get("regression_lambda") if isinstance(row, dict) else None for row in search]
-                != list(config.lambdas) or any(row.get("depth") != depth for row in search)):
+                != list(config.lambdas) or any(row.get("depth") != depth or not needed <= row.keys() for row in search)):
             continue
         finished[depth] = [{key: math.nan if value is None else value for key, value in row.items()} for row in search]
     return finished
@@ -206,7 +220,7 @@ def _fit_one(splits: ActionSplits, action: str, depth: int, regression_lambda: f
         min_samples_leaf=config.min_samples_leaf,
         cp="auto",
         regression_lambda=regression_lambda,
-        n_restarts=config.restarts,
+        n_restarts=config.restarts_at(depth),
         max_bins=config.max_bins,
         random_state=config.seed,
     )
@@ -215,7 +229,8 @@ def _fit_one(splits: ActionSplits, action: str, depth: int, regression_lambda: f
     seconds = time.perf_counter() - started
     row = {
         "action": action, "depth": depth, "regression_lambda": regression_lambda, "cp": model.cp_,
-        "restarts": config.restarts, "n_leaves": model.tree_.n_leaves, "training_objective": model.objective_,
+        "restarts": config.restarts_at(depth),
+        "winning_restart": model.best_restart_, "n_leaves": model.tree_.n_leaves, "training_objective": model.objective_,
         **split_scores("validation", model, *splits.validation), **split_scores("test", model, *splits.test),
         "fit_seconds": seconds,
     }

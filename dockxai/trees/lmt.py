@@ -60,9 +60,12 @@ class LinearModelTreeRegressor(RegressorMixin, BaseEstimator):
     min_samples_leaf : int, default=50
         Fewest training samples in a leaf. Each leaf fits n_features + 1 coefficients per output;
         50 samples keep about five samples per coefficient for the nine docking states.
-    n_thresholds : int or None, default=32
+    n_thresholds : int or None, default=None
         Candidate thresholds drawn at random per feature per node among the bin edges that
-        respect `min_samples_leaf`; None tries every bin edge.
+        respect `min_samples_leaf`; None tries every bin edge. A random subset (the thesis drew
+        32) is cheaper per node but can miss the one threshold a sharp change of slope needs,
+        and every edge is scored from the same prefix sums, so trying all of them costs little
+        (see bench/bench_lmt.py).
     max_bins : int, default=255
         Quantile bins per feature; thresholds lie midway between neighbouring training values.
     max_depth : int or None, default=None
@@ -97,7 +100,7 @@ class LinearModelTreeRegressor(RegressorMixin, BaseEstimator):
         *,
         max_leaves: int = 681,
         min_samples_leaf: int = 50,
-        n_thresholds: int | None = 32,
+        n_thresholds: int | None = None,
         max_bins: int = 255,
         max_depth: int | None = None,
         ridge: float = 1e-2,

@@ -65,6 +65,9 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
         L_hat: training SSE of the mean predictor.
     restart_objectives_ : ndarray of shape (n_restarts,)
         Objective of each restart's locally optimal tree at its search cp (0 when cp="auto").
+    best_restart_ : int
+        The restart the fitted tree comes from (0: the plain greedy start): with cp="auto" the one
+        whose pruning sequence held the best validation tree, else the least objective.
     cp_path_, validation_r2_path_ : ndarray
         With cp="auto": the pruning sequence of the chosen restart, the cp at which each of its
         trees becomes optimal and that tree's validation R^2.
@@ -135,7 +138,8 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
         self.restart_objectives_ = np.array([result.objective for result in results])
         if validation is None:
             self.cp_ = search_cp
-            structure = results[int(np.argmin(self.restart_objectives_))].structure
+            self.best_restart_ = int(np.argmin(self.restart_objectives_))
+            structure = results[self.best_restart_].structure
         else:
             structure = self._choose_pruned_tree(results, validation[1])
         final = _LocalSearch.from_structure(problem, self.cp_, int(seeds[-1]), structure)
@@ -188,6 +192,7 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
             for k in range(path.cp.size)
         ]
         _, _, restart, k = min(candidates)
+        self.best_restart_ = restart
         path = results[restart].path
         self.cp_ = path.representative_cp(k)
         self.cp_path_ = path.cp
