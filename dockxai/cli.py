@@ -84,12 +84,13 @@ def run_stage(context: typer.Context, command: str, config: Any, run: Callable[[
     """Run a stage under the locks of its data directory (`dockxai.locking.stage_resources`) and
     print its result. `lock_root`: the folder locked instead of the data directory."""
     from dockxai.locking import data_lock, stage_resources
+    from dockxai.progress import stage_started
 
     options = settings(context)
     reads, writes = stage_resources(command, config)
     try:
         with data_lock(lock_root or options.data, reads=reads, writes=writes, command=_command_line,
-                       wait=options.lock_wait):
+                       wait=options.lock_wait), stage_started(command, quiet=options.quiet or command == "explain"):
             summary = run()
     except Terminated:
         raise _Stopped("terminated", 143) from None
