@@ -73,8 +73,26 @@ class DockingPolicy(nn.Module):
 
     @torch.no_grad()
     def act(self, states: np.ndarray) -> np.ndarray:
-        """Deterministic normalized actions (N, 5) for raw states (N, 9), float64."""
-        return self(torch.as_tensor(np.asarray(states, dtype=np.float64))).double().numpy()
+        """Deterministic normalized actions (N, 5) for raw states (N, 9), float64.
+
+        The network of `forward`, evaluated by numpy's float32 matrix products on views of the
+        weights: batched rollouts spend most of their time here, and numpy's BLAS ran this MLP
+        faster than torch's on the CPUs we measured (bench/bench_evaluate.py). The two agree to
+        float32 rounding.
+        """
+        clip = self.architecture.clip
+        mean, std = self.observation_mean.numpy(), self.observation_std.numpy()
+        hidden = np.clip((np.asarray(states, dtype=np.float64) - mean) / std, -clip, clip).astype(np.float32)
+        layers = [module for module in self.mean_network if isinstance(module, nn.Linear)]
+        for k, layer in enumerate(layers):
+            hidden = hidden @ layer.weight.detach().numpy().T
+            hidden += layer.bias.detach().numpy()
+            if k < len(layers) - 1:
+                if self.architecture.activation == "relu":
+                    np.maximum(hidden, 0.0, out=hidden)
+                else:
+                    np.tanh(hidden, out=hidden)
+        return np.tanh(hidden).astype(np.float64)
 
 
 
@@ -88,9 +106,18 @@ class AgentFile:
     path: Path | None = None
 
 
+def inference_threads(count: int) -> None:
+    """Run the agent's inference (torch, and numpy's BLAS that `act` uses) on `count` threads."""
+    from threadpoolctl import threadpool_limits
+
+    torch.set_num_threads(count)
+    threadpool_limits(limits=count, user_api="blas")
+
+
 def use_one_thread() -> None:
-    """Run torch on one thread: on 2 cores, batched inference measured several times faster so."""
-    torch.set_num_threads(1)
+    """Run the agent's inference on one thread: on 2 cores, batched inference measured several
+    times faster so."""
+    inference_threads(1)
 
 
 def save_policy(policy: DockingPolicy, path: str | Path, metadata: dict[str, Any]) -> Path:

@@ -127,9 +127,8 @@ class Summary:
 
 def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
     """Run the whole evaluation and write its tables into `data.evaluation_dir`."""
-    import torch
 
-    from dockxai.agent.policy import load_policy
+    from dockxai.agent.policy import inference_threads, load_policy
     from dockxai.evaluation.closed_loop import (
         FIVE_ORTS,
         matching,
@@ -144,7 +143,7 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
     from dockxai.simulation.phases import start_region
 
     agent = load_policy(config.agent)
-    torch.set_num_threads(config.threads)
+    inference_threads(config.threads)
     library = ModelLibrary(data)
     episodes = data.episodes.read()
     region = start_region(config.phase)
