@@ -1,6 +1,8 @@
 """Closed-loop speed: vessel-steps per second of the batched rollout when the agent drives, when
 five depth-10 trees drive (no agent call at all), and the simulator alone (the peer both are
-measured against); then the cost of a whole `evaluate --episodes 1000` from those rates.
+measured against); then the cost of a whole `evaluate --episodes 1000` from those rates. The
+agent's batched inference (`DockingPolicy.act`, numpy's BLAS) is also timed beside the same
+network through torch (`forward`), its peer.
 
 Uses the fitted ORTs of `data/` when `make all` has made them, else random depth-10 trees with
 thresholds at quantiles of docking-like states. `--full` also times one real closed loop of every
@@ -22,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from synthetic import docking_like  # noqa: E402
 
 from dockxai import ACTION_COLUMNS  # noqa: E402
-from dockxai.agent.policy import load_policy  # noqa: E402
+from dockxai.agent.policy import inference_threads, load_policy  # noqa: E402
 from dockxai.evaluation.closed_loop import closed_loop, single_configurations, uniform_sets  # noqa: E402
 from dockxai.evaluation.models import ActionModel, Configuration, GroupedController, ModelLibrary  # noqa: E402
 from dockxai.layout import DataDir, ModelRef  # noqa: E402
@@ -71,23 +73,57 @@ def steps_per_second(controller, n: int, seconds: int) -> float:
     return n * seconds / (time.perf_counter() - started)
 
 
+def _observer(n: int):
+    """A simulator core at n LP4 starts, to observe realistic states from."""
+    from dockxai.simulation.core import DockingCore
+
+    eta, nu, target = start_region("LP4").sample(np.random.default_rng(1), n)
+    core = DockingCore(n)
+    core.reset(slice(None), eta, nu, target)
+    return core
+
+
+def _torch_act(policy):
+    @torch.no_grad()
+    def act(states: np.ndarray) -> np.ndarray:
+        return policy(torch.as_tensor(states)).double().numpy()
+    return act
+
+
+def inference_rate(act, states: np.ndarray, repeats: int = 20) -> float:
+    """States per second through `act` (best of `repeats` calls)."""
+    act(states)
+    best = np.inf
+    for _ in range(repeats):
+        started = time.perf_counter()
+        act(states)
+        best = min(best, time.perf_counter() - started)
+    return len(states) / best
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--vessels", type=int, default=4000)
     parser.add_argument("--seconds", type=int, default=100)
-    parser.add_argument("--threads", type=int, default=2, help="torch threads for the agent")
+    parser.add_argument("--threads", type=int, default=2, help="threads of the agent's inference")
+    parser.add_argument("--inference-states", type=int, default=100_000,
+                        help="states per inference call (evaluate asks the agent for about this many)")
     parser.add_argument("--full", action="store_true", help="also time a real 1000-episode closed loop of data/")
     options = parser.parse_args()
-    torch.set_num_threads(options.threads)
+    inference_threads(options.threads)
     agent = load_policy()
     library = ModelLibrary(DataDir(DATA))
     trees, source = five_deep_trees(library)
     n, seconds = options.vessels, options.seconds
 
+    states = _observer(options.inference_states).observe()
+    numpy_rate, torch_rate = inference_rate(agent.policy.act, states), inference_rate(_torch_act(agent.policy), states)
+    print(f"agent inference on {len(states)} states, {options.threads} threads: act (numpy) {numpy_rate:12,.0f} states/s, "
+          f"torch forward (peer) {torch_rate:12,.0f} states/s, ratio {numpy_rate / torch_rate:4.2f}")
     physics = steps_per_second(lambda states: np.zeros((len(states), 5)), n, seconds)
     by_agent = steps_per_second(GroupedController(agent.policy.act, [Configuration("agent")], n), n, seconds)
     by_trees = steps_per_second(GroupedController(agent.policy.act, [trees], n), n, seconds)
-    print(f"{n} vessels x {seconds} s, {options.threads} torch threads")
+    print(f"{n} vessels x {seconds} s, {options.threads} inference threads")
     print(f"simulator alone (peer):  {physics:12,.0f} vessel-steps/s")
     print(f"agent drives:            {by_agent:12,.0f} vessel-steps/s ({physics / by_agent:5.1f} x slower than the simulator)")
     print(f"five trees drive ({source}): {by_trees:12,.0f} vessel-steps/s "
