@@ -237,3 +237,17 @@ def test_sb3_adapter_resets_finished_vessels_in_the_same_step():
         assert info["TimeLimit.truncated"] is True and info["episode"]["l"] == 5 and not info["episode"]["collided"]
         assert not np.allclose(info["terminal_observation"], observation[i])  # a new episode has begun
     assert first.dtype == np.float32 and observation.shape == (3, 9)
+
+
+def test_an_action_does_not_depend_on_the_rest_of_its_batch():
+    from dockxai.agent.policy import MIN_BATCH, load_policy
+
+    policy = load_policy().policy
+    states = random_states(3 * MIN_BATCH).astype(np.float64)
+    whole = policy.act(states)
+    rng = np.random.default_rng(0)
+    for n in (1, 2, 7, MIN_BATCH - 1, MIN_BATCH, MIN_BATCH + 1, 2 * MIN_BATCH + 3):
+        start = int(rng.integers(0, len(states) - n + 1))
+        np.testing.assert_array_equal(policy.act(states[start:start + n]), whole[start:start + n], err_msg=f"{n} states")
+    with torch.no_grad():
+        np.testing.assert_allclose(whole, policy(torch.as_tensor(states)).double().numpy(), atol=1e-5)

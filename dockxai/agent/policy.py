@@ -29,6 +29,9 @@ DEFAULT_AGENT = Path(__file__).parent / "default" / "docking_agent.pt"
 
 ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh}
 
+MIN_BATCH = 256
+"""`DockingPolicy.act` pads smaller batches to this many states (see there)."""
+
 
 @dataclass(frozen=True)
 class PolicyArchitecture:
@@ -78,11 +81,17 @@ class DockingPolicy(nn.Module):
         The network of `forward`, evaluated by numpy's float32 matrix products on views of the
         weights: batched rollouts spend most of their time here, and numpy's BLAS ran this MLP
         faster than torch's on the CPUs we measured (bench/bench_evaluate.py). The two agree to
-        float32 rounding.
+        float32 rounding. A state's action does not depend on the rest of its batch: BLAS rounds
+        the rows of a small product differently, so fewer than `MIN_BATCH` states are padded with
+        zero rows, and a vessel sails the same whether many others share its batch or few.
         """
+        states = np.asarray(states, dtype=np.float64)
+        n = len(states)
+        if n < MIN_BATCH:
+            states = np.concatenate([states, np.zeros((MIN_BATCH - n, *states.shape[1:]))])
         clip = self.architecture.clip
         mean, std = self.observation_mean.numpy(), self.observation_std.numpy()
-        hidden = np.clip((np.asarray(states, dtype=np.float64) - mean) / std, -clip, clip).astype(np.float32)
+        hidden = np.clip((states - mean) / std, -clip, clip).astype(np.float32)
         layers = [module for module in self.mean_network if isinstance(module, nn.Linear)]
         for k, layer in enumerate(layers):
             hidden = hidden @ layer.weight.detach().numpy().T
@@ -92,7 +101,7 @@ class DockingPolicy(nn.Module):
                     np.maximum(hidden, 0.0, out=hidden)
                 else:
                     np.tanh(hidden, out=hidden)
-        return np.tanh(hidden).astype(np.float64)
+        return np.tanh(hidden[:n]).astype(np.float64)
 
 
 
