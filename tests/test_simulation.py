@@ -318,3 +318,30 @@ def test_docking_criterion_matches_its_definition():
     assert 0.2 < expected.mean() < 0.8
     np.testing.assert_array_equal(criterion.holds(eta, nu, berth), expected)
     np.testing.assert_array_equal(criterion.holds(eta, nu, np.tile(berth, (n, 1))), expected)
+
+
+def test_nearest_obstacle_is_the_least_clearance_over_every_shore_edge():
+    """Against the definition evaluated for every edge in numpy (the kernel skips edges that
+    cannot be nearest): poses spread over the basin, near its shore and on land."""
+    harbour = Harbour()
+    rng = np.random.default_rng(5)
+    low, high = harbour.water.min(axis=0) - 50, harbour.water.max(axis=0) + 50
+    eta = np.c_[rng.uniform(low, high, (3000, 2)), rng.uniform(-np.pi, np.pi, 3000)]
+    corners = harbour.hull_corners(eta)
+    start, vector = harbour.water, np.roll(harbour.water, -1, axis=0) - harbour.water
+    clearances, bearings = [], []
+    for s, v in zip(start, vector):
+        fraction = np.clip(((corners - s) @ v) / (v @ v), 0.0, 1.0)
+        points = s + fraction[..., None] * v  # (N, corners, 2): each corner's nearest point on the edge
+        nearest = points[np.arange(len(eta)), np.argmin(((corners - points) ** 2).sum(axis=2), axis=1)]
+        offset = nearest - eta[:, :2]
+        bearing = (np.arctan2(offset[:, 1], offset[:, 0]) - eta[:, 2] + np.pi) % (2 * np.pi) - np.pi
+        along = np.cos(bearing)[:, None] * harbour._hull_normal[:, 0] + np.sin(bearing)[:, None] * harbour._hull_normal[:, 1]
+        reach = np.where(along > 1e-12, harbour._hull_offset / np.where(along > 1e-12, along, 1.0), np.inf).min(axis=1)
+        clearances.append(np.hypot(offset[:, 0], offset[:, 1]) - reach)
+        bearings.append(bearing)
+    clearances, bearings = np.array(clearances), np.array(bearings)
+    d_obs, bearing = harbour.nearest_obstacle(eta)
+    edge = np.argmin(clearances, axis=0)
+    np.testing.assert_allclose(d_obs, clearances.min(axis=0), rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(bearing, bearings[edge, np.arange(len(eta))], rtol=1e-12, atol=1e-12)

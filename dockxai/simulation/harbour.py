@@ -69,6 +69,7 @@ class Harbour:
         object.__setattr__(self, "_water_offset", water_offset)
         object.__setattr__(self, "_hull_normal", hull_normal)
         object.__setattr__(self, "_hull_offset", hull_offset)
+        object.__setattr__(self, "_max_reach", float(np.linalg.norm(self.hull, axis=1).max()))  # farthest corner
         object.__setattr__(self, "_edge_start", self.water)
         object.__setattr__(self, "_edge_vector", np.roll(self.water, -1, axis=0) - self.water)
 
@@ -97,7 +98,7 @@ class Harbour:
         corners = self.hull_corners(eta) if corners is None else corners
         d_obs, bearing = np.empty(len(eta)), np.empty(len(eta))
         _nearest_obstacle(np.ascontiguousarray(eta, dtype=float), np.ascontiguousarray(corners), self._edge_start,
-                          self._edge_vector, self._hull_normal, self._hull_offset, d_obs, bearing)
+                          self._edge_vector, self._hull_normal, self._hull_offset, self._max_reach, d_obs, bearing)
         return d_obs, bearing
 
     def contains(self, points: np.ndarray) -> np.ndarray:
@@ -130,7 +131,8 @@ def _any_outside(corners, normal, offset):
 
 
 @numba.njit(cache=True)
-def _nearest_obstacle(eta, corners, edge_start, edge_vector, hull_normal, hull_offset, d_obs, bearing_out):
+def _nearest_obstacle(eta, corners, edge_start, edge_vector, hull_normal, hull_offset, max_reach, d_obs,
+                      bearing_out):
     """Kernel of `Harbour.nearest_obstacle`: loops over vessels, shore edges and hull corners.
 
     Compiled because the same work in numpy takes some thirty array operations per step, which
@@ -152,13 +154,17 @@ def _nearest_obstacle(eta, corners, edge_start, edge_vector, hull_normal, hull_o
                 if gap < nearest_gap:
                     nearest_gap, qx, qy = gap, px, py
             dx, dy = qx - eta[i, 0], qy - eta[i, 1]
+            distance = np.sqrt(dx * dx + dy * dy)
+            if distance - max_reach > best + 1e-9:
+                continue  # no reach of the hull brings this edge closer than the best one
             bearing = (np.arctan2(dy, dx) - eta[i, 2] + np.pi) % (2.0 * np.pi) - np.pi
             reach = np.inf
+            cos_bearing, sin_bearing = np.cos(bearing), np.sin(bearing)
             for k in range(hull_normal.shape[0]):
-                along = np.cos(bearing) * hull_normal[k, 0] + np.sin(bearing) * hull_normal[k, 1]
+                along = cos_bearing * hull_normal[k, 0] + sin_bearing * hull_normal[k, 1]
                 if along > 1e-12:
                     reach = min(reach, hull_offset[k] / along)
-            clearance = np.sqrt(dx * dx + dy * dy) - reach
+            clearance = distance - reach
             if clearance < best:
                 best, best_bearing = clearance, bearing
         d_obs[i] = best
