@@ -60,6 +60,8 @@ class Settings:
     seed: int
     quiet: bool
     lock_wait: float = 600.0
+    scheduler: str | None = None
+    """Address of the Dask scheduler the parallel stages submit their tasks to; None: run them here."""
 
 
 def settings(context: typer.Context) -> Settings:
@@ -137,10 +139,16 @@ def main_options(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars."),
     lock_wait: float = typer.Option(600.0, envvar="DOCKXAI_LOCK_WAIT", min=0.0,
                                     help="Seconds to wait for files another dockxai process is using; 0 fails at once."),
+    scheduler: str = typer.Option("", envvar="DOCKXAI_SCHEDULER", metavar="ADDRESS",
+                                  help="Dask scheduler (tcp://host:8786) that fit-lmt, fit-ort, fit-nnrt, evaluate, "
+                                       "simulate --episodes and dagger submit their tasks to (--jobs then has no "
+                                       "effect; needs pip install dockxai[cluster]); the files are the same. Unset: "
+                                       "everything runs on this machine."),
     version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version."),
 ) -> None:
     """Global options come before the subcommand: dockxai --data-dir D --seed 3 collect ..."""
-    context.obj = Settings(data=DataDir(data_dir), seed=seed, quiet=quiet, lock_wait=lock_wait)
+    context.obj = Settings(data=DataDir(data_dir), seed=seed, quiet=quiet, lock_wait=lock_wait,
+                           scheduler=scheduler.strip() or None)
 
 
 @app.command("train-agent")
@@ -179,7 +187,8 @@ def simulate_command(
     config = simulate.Config(agent=agent, pose=simulate.parse_pose(pose) if pose else None,
                              seconds=steps if steps is not None else seconds, episodes=episodes, phase=phase.upper(),
                              replace=replace, seed=options.seed)
-    run_stage(context, "simulate", config, lambda: simulate.run(config, options.data, quiet=options.quiet))
+    run_stage(context, "simulate", config,
+              lambda: simulate.run(config, options.data, quiet=options.quiet, scheduler=options.scheduler))
 
 
 @app.command("collect")
@@ -214,7 +223,8 @@ def fit_lmt_command(
     options = settings(context)
     config = fit_lmt.Config(max_leaves=max_leaves, min_samples_leaf=min_samples_leaf, n_thresholds=n_thresholds,
                             max_bins=max_bins, max_depth=max_depth, ridge=ridge, seed=options.seed)
-    run_stage(context, "fit-lmt", config, lambda: fit_lmt.run(config, options.data, quiet=options.quiet))
+    run_stage(context, "fit-lmt", config,
+              lambda: fit_lmt.run(config, options.data, quiet=options.quiet, scheduler=options.scheduler))
 
 
 @app.command("fit-ort")
@@ -238,7 +248,8 @@ def fit_ort_command(
                             jobs=jobs, seed=options.seed,
                             lambdas=parse_numbers("lambdas", lambdas, number_list(fit_ort.Config.lambdas)),
                             episodes_table=episodes_table.lower())
-    run_stage(context, "fit-ort", config, lambda: fit_ort.run(config, options.data, quiet=options.quiet, refit=refit))
+    run_stage(context, "fit-ort", config,
+              lambda: fit_ort.run(config, options.data, quiet=options.quiet, refit=refit, scheduler=options.scheduler))
 
 
 @app.command("fit-nnrt")
@@ -257,7 +268,8 @@ def fit_nnrt_command(
     config = fit_nnrt.Config(action=action, max_depth=max_depth, inits=inits, routing_steps=routing_steps,
                              max_epochs=max_epochs, seed=options.seed,
                              lambdas=parse_numbers("lambdas", lambdas, number_list(fit_nnrt.Config.lambdas)))
-    run_stage(context, "fit-nnrt", config, lambda: fit_nnrt.run(config, options.data, quiet=options.quiet))
+    run_stage(context, "fit-nnrt", config,
+              lambda: fit_nnrt.run(config, options.data, quiet=options.quiet, scheduler=options.scheduler))
 
 
 @app.command("fit-sr")
@@ -303,7 +315,8 @@ def dagger_command(
                            validation_seconds=validation_seconds, beta=beta, weighting=weighting.lower(),
                            validation_episodes=validation_episodes, regression_lambda=regression_lambda,
                            restarts=restarts, jobs=jobs, phase=phase.upper(), seed=options.seed, agent=agent)
-    run_stage(context, "dagger", config, lambda: dagger.run(config, options.data, quiet=options.quiet))
+    run_stage(context, "dagger", config,
+              lambda: dagger.run(config, options.data, quiet=options.quiet, scheduler=options.scheduler))
 
 
 @app.command("evaluate")
@@ -327,7 +340,8 @@ def evaluate_command(
                              validation_episodes=validation_episodes, collision_margin=collision_margin,
                              docked_margin=docked_margin, search_rounds=search_rounds, threads=threads,
                              only=parse_names(only), seed=options.seed, agent=agent)
-    run_stage(context, "evaluate", config, lambda: evaluate.run(config, options.data, quiet=options.quiet))
+    run_stage(context, "evaluate", config,
+              lambda: evaluate.run(config, options.data, quiet=options.quiet, scheduler=options.scheduler))
 
 
 @app.command("report")

@@ -70,7 +70,7 @@ def test_bad_input_is_one_line_and_writes_nothing(other_agents, run_cli, argumen
 def test_trees_over_many_starts_are_paired_with_the_agent(tmp_path, run_cli):
     """`--episodes N --replace ...` also sails the agent on the same starts: its half of the run is
     the agent-alone run of the same seed, and the paired difference is reported."""
-    from dockxai.evaluation.models import ActionModel, Configuration, GroupedController, ModelRef
+    from dockxai.evaluation.models import ActionModel, Configuration, ModelRef
     from dockxai.stages import simulate
 
     agent = load_policy()
@@ -85,8 +85,7 @@ def test_trees_over_many_starts_are_paired_with_the_agent(tmp_path, run_cli):
 
     echo = Configuration("echo", {"f3": ActionModel(ModelRef("ort", "f3", 1, None), "f3", Echo())})
     config = simulate.Config(episodes=6, seconds=120, seed=5)
-    controller = GroupedController(agent.policy.act, [echo, Configuration("agent")], 6)
-    summary = simulate._many(config, simulate.DataDir(tmp_path), controller, "echo", [], True, paired=True)
+    summary = simulate._many(config, simulate.DataDir(tmp_path), agent, [echo, Configuration("agent")], [], True)
     paired = pd.read_parquet(tmp_path / "simulate" / "episodes.parquet")
     pd.testing.assert_frame_equal(paired, alone)
     assert summary.agent["collision_diff"] == 0 and summary.agent["docked_diff"] == 0

@@ -30,6 +30,12 @@ Every random choice comes from `numpy.random.SeedSequence([seed, stream, iterati
 can stop after any iteration and continue from its `DaggerState` (aggregate, table rows and
 models so far) with the same result: `dagger(..., on_iteration=save)` hands the state out after
 every iteration, `dagger(..., resume=state)` continues from it.
+
+`dagger(..., task_map=...)` and `Learner(task_map=...)` take a parallel map (`TaskMap`, e.g. one
+that runs its tasks on a Dask cluster): the models of an iteration are then fitted as one task
+each, and the closed-loop validation rolls out in tasks of `EPISODES_PER_TASK` starts (when the
+environment can `split` its starts), with the same results. The mixture rollouts stay in this
+process: one random stream chooses between expert and learner for every vessel at once.
 """
 
 from __future__ import annotations
@@ -37,7 +43,7 @@ from __future__ import annotations
 import inspect
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -62,6 +68,12 @@ AGENT_SOURCE = "agent"
 # Random streams: each purpose and iteration draws from its own SeedSequence.
 _STARTS, _MIXTURE, _SPLIT, _FIT, _WEIGHTS, _VALIDATION = range(6)
 _LABEL_BATCH = 65536
+EPISODES_PER_TASK = 250
+"""Validation starts that one task of a mapped closed loop rolls out."""
+
+TaskMap = Callable[..., Iterable[Any]]
+"""`task_map(function, arguments, shared=(), name="")`: `function(*shared, *a)` for each
+argument tuple `a`, in that order (`dockxai.parallel.TaskMap`)."""
 
 
 @dataclass(frozen=True)
@@ -140,6 +152,9 @@ class Environment(Protocol):
     def weigh(self, kind: str, rows: pd.DataFrame, expert: Policy, rng: np.random.Generator) -> np.ndarray:
         """Raw, non-negative importance of each row's state (`kind` one of WEIGHTINGS but "none")."""
 
+    # Optional: `split(starts, size)`, the starts in consecutive chunks of at most `size`, lets
+    # a mapped closed loop roll them out in tasks.
+
 
 @dataclass(frozen=True)
 class DaggerProgress:
@@ -213,6 +228,8 @@ class Learner:
     """Fit on named frames (the models then record the state and action names) or on arrays."""
     n_jobs: int = 1
     """Models of one iteration fit in parallel over this many processes (joblib)."""
+    task_map: TaskMap | None = None
+    """Or one task per model through this parallel map (then `n_jobs` has no effect)."""
 
     def fit(self, train: pd.DataFrame, validation: pd.DataFrame, state_columns: Sequence[str],
             action_columns: Sequence[str], weights: np.ndarray | None, rng: np.random.Generator) -> dict[str, Any]:
@@ -222,12 +239,16 @@ class Learner:
         resample = None
         if weights is not None and not all(has_fit_parameter(e, "sample_weight") for e in estimators.values()):
             resample = weighted_resample(weights, rng)
-        arguments = [(estimators[t], train, validation, list(state_columns),
-                      list(action_columns) if t == "all" else t, weights, resample, self.frames) for t in targets]
-        if self.n_jobs == 1:
-            fitted = [_fit_one(*a) for a in arguments]
+        columns = [*state_columns, *action_columns]  # all that the fits read
+        shared = (train[columns], validation[columns], weights, resample)
+        arguments = [(estimators[t], list(state_columns), list(action_columns) if t == "all" else t, self.frames)
+                     for t in targets]
+        if self.task_map is not None:
+            fitted = list(self.task_map(_fit_one, arguments, shared=shared, name="dagger-fit"))
+        elif self.n_jobs == 1:
+            fitted = [_fit_one(*shared, *a) for a in arguments]
         else:
-            fitted = Parallel(n_jobs=self.n_jobs)(delayed(_fit_one)(*a) for a in arguments)
+            fitted = Parallel(n_jobs=self.n_jobs)(delayed(_fit_one)(*shared, *a) for a in arguments)
         return dict(zip(targets, fitted))
 
 
@@ -237,9 +258,8 @@ def weighted_resample(weights: np.ndarray, rng: np.random.Generator) -> np.ndarr
     return np.sort(rng.choice(len(weights), size=len(weights), replace=True, p=weights / weights.sum()))
 
 
-def _fit_one(estimator: Any, train: pd.DataFrame, validation: pd.DataFrame, state_columns: list[str],
-             target: str | list[str], weights: np.ndarray | None, resample: np.ndarray | None,
-             frames: bool) -> Any:
+def _fit_one(train: pd.DataFrame, validation: pd.DataFrame, weights: np.ndarray | None, resample: np.ndarray | None,
+             estimator: Any, state_columns: list[str], target: str | list[str], frames: bool) -> Any:
     def data(rows: pd.DataFrame) -> tuple[Any, Any]:
         X, y = rows[state_columns].reset_index(drop=True), rows[target].reset_index(drop=True)
         return (X, y) if frames else (X.to_numpy(dtype=float), y.to_numpy(dtype=float))
@@ -288,10 +308,27 @@ class MixturePolicy:
 
 
 def closed_loop(environment: Environment, controller: Policy, starts: Any, seconds: int,
-                on_step: Callable[[int], None] | None = None) -> dict[str, float]:
-    """Collision and docked counts and rates (Wilson 95 %) and mean time to dock (s) of a rollout."""
-    result = environment.rollout(controller, starts, seconds, record=False, on_step=on_step)
-    return outcome_summary(result.collided, result.docked, result.time_to_dock)
+                on_step: Callable[[int], None] | None = None, task_map: TaskMap | None = None) -> dict[str, float]:
+    """Collision and docked counts and rates (Wilson 95 %) and mean time to dock (s) of a rollout;
+    through `task_map` in chunks of `EPISODES_PER_TASK` starts when the environment can `split` them."""
+    split = getattr(environment, "split", None)
+    if task_map is None or split is None:
+        result = environment.rollout(controller, starts, seconds, record=False, on_step=on_step)
+        return outcome_summary(result.collided, result.docked, result.time_to_dock)
+    chunks = [(chunk,) for chunk in split(starts, EPISODES_PER_TASK)]
+    parts = []
+    for part in task_map(_chunk_outcomes, chunks, shared=(environment, controller, seconds), name="dagger-closed-loop"):
+        parts.append(part)
+        if on_step is not None:
+            on_step(seconds * len(parts) // len(chunks))
+    return outcome_summary(*(np.concatenate(column) for column in zip(*parts)))
+
+
+def _chunk_outcomes(environment: Environment, controller: Policy, seconds: int,
+                    starts: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One task of a mapped closed loop: (collided, docked, time to dock) of rolling out `starts`."""
+    result = environment.rollout(controller, starts, seconds, record=False)
+    return result.collided, result.docked, result.time_to_dock
 
 
 def outcome_summary(collided: np.ndarray, docked: np.ndarray, time_to_dock: np.ndarray) -> dict[str, float]:
@@ -366,12 +403,14 @@ def dagger(
     progress: ProgressCallback | None = None,
     resume: DaggerState | None = None,
     on_iteration: Callable[[DaggerState], None] | None = None,
+    task_map: TaskMap | None = None,
 ) -> DaggerResult:
     """Run DAgger from the `initial` episodes table (columns episode, t, split, the
     environment's states and actions); see the module docstring for the algorithm.
 
     `on_iteration` receives the state after every iteration; `resume` (such a state of a run with
-    the same inputs and config, `iterations` aside) continues after its last iteration.
+    the same inputs and config, `iterations` aside) continues after its last iteration. The
+    closed-loop validations run through `task_map` when one is given (the same results).
     """
     states, actions = list(environment.state_columns), list(environment.action_columns)
     report = progress or (lambda event: None)
@@ -381,7 +420,7 @@ def dagger(
         expert_summary = None
         if config.evaluate_expert:
             expert_summary = closed_loop(environment, expert, validation_starts, config.judged_seconds,
-                                         _stepper(report, 0, "expert", config.judged_seconds))
+                                         _stepper(report, 0, "expert", config.judged_seconds), task_map)
         if config.weighting != "none":
             aggregate["criticality"] = _weigh(environment, config, aggregate, expert, 0, report)
         rows: list[dict[str, Any]] = []
@@ -427,7 +466,7 @@ def dagger(
         record.update(_offline_scores(controller, test, states, actions))
         started = time.perf_counter()
         record.update(closed_loop(environment, controller, validation_starts, config.judged_seconds,
-                                  _stepper(report, iteration, "validate", config.judged_seconds)))
+                                  _stepper(report, iteration, "validate", config.judged_seconds), task_map))
         record["validation_seconds"] = time.perf_counter() - started
         rows.append(record)
         iteration_models.append(models)

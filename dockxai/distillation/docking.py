@@ -37,6 +37,10 @@ class DockingEnvironment:
         eta, nu, target = starts
         return rollout(controller, eta, nu, target, seconds, record=record, on_step=on_step)
 
+    def split(self, starts: Starts, size: int) -> list[Starts]:
+        """The starts in consecutive chunks of at most `size`."""
+        return [tuple(part[k:k + size] for part in starts) for k in range(0, len(starts[0]), size)]
+
     def weigh(self, kind: str, rows: pd.DataFrame, expert: Controller, rng: np.random.Generator) -> np.ndarray:
         """Raw importance of each row: "criticality" (rollout estimate) or "proximity" (d_obs)."""
         if kind == "criticality":

@@ -12,18 +12,22 @@ from __future__ import annotations
 
 import fnmatch
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 
 from dockxai import ACTION_COLUMNS
-from dockxai.agent.policy import AgentFile
+from dockxai.agent.policy import AgentFile, DockingPolicy, use_one_thread
 from dockxai.evaluation.depth_choice import Margins, Outcome, paired_verdict
 from dockxai.evaluation.metrics import rate_summary
 from dockxai.evaluation.models import Configuration, GroupedController, ModelLibrary
 from dockxai.layout import MODEL_KINDS
 from dockxai.progress import progress_bar
 from dockxai.simulation.rollout import rollout
+
+if TYPE_CHECKING:
+    from dockxai.parallel import TaskMap
 
 FIVE_ORTS = "ort:all:chosen"
 """The configuration of the five ORTs at the jointly chosen depths driving every action."""
@@ -64,33 +68,67 @@ def matching(configurations: list[Configuration], patterns: Sequence[str]) -> li
 
 
 def sail(agent: AgentFile, configurations: list[Configuration], eta: np.ndarray, nu: np.ndarray,
-         target: np.ndarray, seconds: int, *, quiet: bool, description: str) -> pd.DataFrame:
-    """Run every configuration on the same starts in one batched rollout; one row per configuration
-    and start (OUTCOME_COLUMNS). Starts are eta, nu (N, 3) towards target (N, 3), for `seconds`."""
+         target: np.ndarray, seconds: int, *, quiet: bool, description: str,
+         task_map: TaskMap | None = None) -> pd.DataFrame:
+    """Run every configuration on the same starts; one row per configuration and start
+    (OUTCOME_COLUMNS). Starts are eta, nu (N, 3) towards target (N, 3), for `seconds`.
+
+    Without `task_map`, in one batched rollout here; with one (`dockxai.parallel`), as one
+    task per configuration and chunk of `EPISODES_PER_TASK` starts. Either gives the same rows: a
+    vessel's episode depends on its start and its configuration alone.
+    """
     if not configurations:
         return pd.DataFrame({name: pd.Series(dtype=kind) for name, kind in zip(
             OUTCOME_COLUMNS, ("object", "int64", "bool", "bool", "float64", "float64"))})
     episodes = len(eta)
-    controller = GroupedController(agent.policy.act, configurations, episodes)
     repeat = len(configurations)
     with progress_bar(quiet=quiet) as bar:
-        task = bar.add_task(description, total=seconds, status=f"{repeat} configurations x {episodes} episodes")
-        result = rollout(controller, np.tile(eta, (repeat, 1)), np.tile(nu, (repeat, 1)), np.tile(target, (repeat, 1)),
-                         seconds, record=False, on_step=lambda k: bar.update(task, completed=k))
+        status = f"{repeat} configurations x {episodes} episodes"
+        if task_map is None:
+            task = bar.add_task(description, total=seconds, status=status)
+            controller = GroupedController(agent.policy.act, configurations, episodes)
+            result = rollout(controller, np.tile(eta, (repeat, 1)), np.tile(nu, (repeat, 1)),
+                             np.tile(target, (repeat, 1)), seconds, record=False,
+                             on_step=lambda k: bar.update(task, completed=k))
+            outcomes = (result.collided, result.docked, result.time_to_dock, result.least_d_obs)
+        else:
+            chunks = [(c, eta[k:k + EPISODES_PER_TASK], nu[k:k + EPISODES_PER_TASK], target[k:k + EPISODES_PER_TASK],
+                       seconds) for c in range(repeat) for k in range(0, episodes, EPISODES_PER_TASK)]
+            task = bar.add_task(description, total=len(chunks), status=f"{status}, {len(chunks)} tasks")
+            parts = []
+            for part in task_map(sail_chunk, chunks, shared=(agent.policy, configurations), name="closed-loop"):
+                parts.append(part)
+                bar.advance(task)
+            outcomes = tuple(np.concatenate(column) for column in zip(*parts))
+    collided, docked, time_to_dock, least_d_obs = outcomes
     return pd.DataFrame({
         "configuration": np.repeat([c.name for c in configurations], episodes).astype(object),
         "episode": np.tile(np.arange(episodes, dtype=np.int64), repeat),
-        "collided": result.collided, "docked": result.docked,
-        "time_to_dock": result.time_to_dock, "least_d_obs": result.least_d_obs,
+        "collided": collided, "docked": docked, "time_to_dock": time_to_dock, "least_d_obs": least_d_obs,
     })
+
+
+EPISODES_PER_TASK = 250
+"""Starts of one configuration that one task of a mapped closed loop sails."""
+
+
+def sail_chunk(policy: DockingPolicy, configurations: list[Configuration], index: int, eta: np.ndarray,
+               nu: np.ndarray, target: np.ndarray, seconds: int) -> tuple[np.ndarray, ...]:
+    """One task of a mapped closed loop: configuration `index` sails the starts eta, nu (n, 3)
+    towards target (n, 3) for `seconds`, the agent on one torch thread; returns (collided, docked,
+    time to dock (s), least d_obs (m)), each (n,)."""
+    use_one_thread()
+    controller = GroupedController(policy.act, [configurations[index]], len(eta))
+    result = rollout(controller, eta, nu, target, seconds, record=False)
+    return result.collided, result.docked, result.time_to_dock, result.least_d_obs
 
 
 def closed_loop(agent: AgentFile, configurations: list[Configuration], eta: np.ndarray, nu: np.ndarray,
                 target: np.ndarray, seconds: int, *, quiet: bool, description: str,
-                margins: Margins = Margins()) -> pd.DataFrame:
+                margins: Margins = Margins(), task_map: TaskMap | None = None) -> pd.DataFrame:
     """`sail` then `summarize`: one row per configuration (CLOSED_LOOP_COLUMNS)."""
-    return summarize(sail(agent, configurations, eta, nu, target, seconds, quiet=quiet, description=description),
-                     configurations, margins=margins)
+    return summarize(sail(agent, configurations, eta, nu, target, seconds, quiet=quiet, description=description,
+                          task_map=task_map), configurations, margins=margins)
 
 
 def shortest_passing(rows: pd.DataFrame) -> tuple[pd.Series | None, pd.Series | None]:

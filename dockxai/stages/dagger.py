@@ -54,6 +54,7 @@ from dockxai.storage import atomic_path, file_hash, provenance
 
 if TYPE_CHECKING:
     from dockxai.distillation import DaggerConfig, DaggerProgress, DaggerState, Learner
+    from dockxai.parallel import TaskMap
 
 MODELS = tuple(DAGGER_KINDS)
 """Tree families `--model` accepts."""
@@ -93,7 +94,8 @@ class Config:
     restarts: int = 1
     """ORT only: local-search restarts per fit (fit-ort's 4 would take the run past its 15-minute budget)."""
     jobs: int = -1
-    """The five trees of an iteration fit in parallel over this many processes; -1: all cores. The files do not depend on it."""
+    """The five trees of an iteration fit in parallel over this many processes; -1: all cores (with --scheduler: the
+    cluster's workers). The files do not depend on it."""
     phase: str = "LP4"
     """Learning phase whose start region gives the new and the validation starts."""
     seed: int = 0
@@ -198,9 +200,18 @@ class Summary:
         return lines
 
 
-def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
+def run(config: Config, data: DataDir, *, quiet: bool = False, scheduler: str | None = None) -> Summary:
     """Run DAgger from the collected episodes and write the kept trees, the per-iteration table
-    and the aggregate; resume from a checkpoint of the same run when there is one."""
+    and the aggregate; resume from a checkpoint of the same run when there is one. With a
+    `scheduler` address the fits and the closed-loop validations run on that Dask cluster
+    (`dockxai.parallel`), with the same files."""
+    from dockxai.parallel import tasks
+
+    with tasks(scheduler, jobs=config.jobs) as runner:
+        return _run(config, data, quiet, runner.map if runner.distributed else None)
+
+
+def _run(config: Config, data: DataDir, quiet: bool, task_map: TaskMap | None) -> Summary:
     from dockxai.agent.policy import load_policy, use_one_thread
     from dockxai.distillation import DockingEnvironment, dagger
     from dockxai.simulation.phases import start_region
@@ -231,8 +242,8 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
             checkpoint.save(state)
             view.finished(state)
 
-        result = dagger(initial, agent.policy.act, _learner(config), environment, dagger_config, progress=view,
-                        resume=resume, on_iteration=finished)
+        result = dagger(initial, agent.policy.act, _learner(config, task_map), environment, dagger_config,
+                        progress=view, resume=resume, on_iteration=finished, task_map=task_map)
 
     table = _iteration_table(result.table, result.iteration_models, config)
     aggregate = _aggregate_table(result.aggregate, data.dagger_episodes(config.model, config.depth).spec.schema)
@@ -260,8 +271,8 @@ def _footprint(config: Config, initial_rows: int) -> Footprint:
                          f"--iterations {config.iterations}")
 
 
-def _learner(config: Config) -> Learner:
-    """One estimator per action, with the fit command's settings."""
+def _learner(config: Config, task_map: TaskMap | None = None) -> Learner:
+    """One estimator per action, with the fit command's settings (fitted through `task_map` if given)."""
     from dockxai.distillation import Learner
 
     settings = config.fit_settings()
@@ -275,7 +286,7 @@ def _learner(config: Config) -> Learner:
 
         def make(target: str) -> Any:
             return LinearModelTreeRegressor(**settings, standardize=True, random_state=config.seed)
-    return Learner(make, n_jobs=config.jobs)
+    return Learner(make, n_jobs=config.jobs, task_map=task_map)
 
 
 def _save_models(data: DataDir, config: Config, models: dict[str, Any], record: dict[str, Any]) -> list[Path]:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import fnmatch
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -31,6 +32,9 @@ from dockxai.layout import DataDir
 from dockxai.stages._config import at_least, check_agent, check_phase, flag
 from dockxai.stages._output import Output, ResultTable, difference, rate, seconds
 from dockxai.storage import provenance
+
+if TYPE_CHECKING:
+    from dockxai.parallel import TaskMap
 
 
 @dataclass(frozen=True)
@@ -125,9 +129,17 @@ class Summary:
         return lines
 
 
-def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
-    """Run the whole evaluation and write its tables into `data.evaluation_dir`."""
+def run(config: Config, data: DataDir, *, quiet: bool = False, scheduler: str | None = None) -> Summary:
+    """Run the whole evaluation and write its tables into `data.evaluation_dir`. With a `scheduler`
+    address the closed loops run on that Dask cluster, one task per configuration and chunk of
+    starts (`dockxai.parallel`), with the same tables."""
+    from dockxai.parallel import tasks
 
+    with tasks(scheduler) as runner:
+        return _run(config, data, quiet, runner.map if runner.distributed else None)
+
+
+def _run(config: Config, data: DataDir, quiet: bool, task_map: TaskMap | None) -> Summary:
     from dockxai.agent.policy import inference_threads, load_policy
     from dockxai.evaluation.closed_loop import (
         FIVE_ORTS,
@@ -157,13 +169,14 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
                            f"{', '.join(c.name for c in candidates)}, {FIVE_ORTS}")
     _check_memory(config, len(selected) + 2, 1 + sum(len(library.available("ort", a)) for a in ACTION_COLUMNS))
 
-    chosen, search, five = _choose_five(config, library, agent, region, quiet)
+    chosen, search, five = _choose_five(config, library, agent, region, quiet, task_map)
     if five is not None and wants_five:
         selected.append(five)
     if selected and selected[0].name != "agent":
         selected.insert(0, next(c for c in single if c.name == "agent"))  # every row is paired with the agent
     eta, nu, target = region.sample(np.random.default_rng(config.seed), config.episodes)
-    outcomes = sail(agent, selected, eta, nu, target, config.seconds, quiet=quiet, description="closed loop")
+    outcomes = sail(agent, selected, eta, nu, target, config.seconds, quiet=quiet, description="closed loop",
+                    task_map=task_map)
     results = summarize(outcomes, selected, margins=config.margins)
     pooled = {name: c for name, c in (("ort-five", five), ("sr-best", formulas)) if c is not None}
     offline = offline_metrics(library, episodes, pooled)
@@ -211,7 +224,7 @@ def _check_memory(config: Config, configurations: int, validation_configurations
                       2 * RECORDED_VESSEL_SECOND * len(SCENARIOS)))
 
 
-def _choose_five(config: Config, library, agent, region, quiet: bool):
+def _choose_five(config: Config, library, agent, region, quiet: bool, task_map: TaskMap | None):
     """The five ORTs' depths chosen on the validation starts: (chosen table, search steps, configuration)."""
     from dockxai.evaluation.closed_loop import FIVE_ORTS, depth_set, outcome_of, sail
     from dockxai.evaluation.depth_choice import choose_single_depths, search_joint_depths
@@ -227,7 +240,7 @@ def _choose_five(config: Config, library, agent, region, quiet: bool):
     singles = [Configuration("agent")] + [Configuration(f"ort:{a}:{d}", {a: library.get("ort", a, d)})
                                           for a in ACTION_COLUMNS for d in fitted[a]]
     outcomes = sail(agent, singles, eta, nu, target, config.seconds, quiet=quiet,
-                    description="validation: single ORTs")
+                    description="validation: single ORTs", task_map=task_map)
     reference = outcome_of(outcomes, "agent")
     by_action = {a: {d: outcome_of(outcomes, f"ort:{a}:{d}") for d in fitted[a]} for a in ACTION_COLUMNS}
     start = choose_single_depths(by_action, reference, config.margins)
@@ -236,7 +249,7 @@ def _choose_five(config: Config, library, agent, region, quiet: bool):
     def sail_sets(sets: list[dict[str, int]]) -> list:
         configurations = [depth_set(library, s, f"set {i}") for i, s in enumerate(sets)]
         sailed = sail(agent, configurations, eta, nu, target, config.seconds, quiet=quiet,
-                      description=f"validation: joint depths, step {next(rounds)}")
+                      description=f"validation: joint depths, step {next(rounds)}", task_map=task_map)
         return [outcome_of(sailed, c.name) for c in configurations]
 
     choice = search_joint_depths(start, fitted, sail_sets, reference, margins=config.margins,

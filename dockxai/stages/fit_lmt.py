@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -84,8 +86,10 @@ class Summary:
         return [ResultTable(title, ("split", "action", "mae", "mse", "r2"), rows, labels=2)]
 
 
-def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
-    """Fit the LMT on the train split and write the model and its metrics into `data`."""
+def run(config: Config, data: DataDir, *, quiet: bool = False, scheduler: str | None = None) -> Summary:
+    """Fit the LMT on the train split and write the model and its metrics into `data`. With a
+    `scheduler` address the fit is one task on that Dask cluster (`dockxai.parallel`), with the same files."""
+    from dockxai.parallel import tasks
     from dockxai.trees.export import save_model
     from dockxai.trees.lmt import LinearModelTreeRegressor
 
@@ -96,10 +100,13 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
     evaluation = {split: _frames(*split_arrays(episodes, split)) for split in EVALUATION_SPLITS}
 
     start = time.perf_counter()
-    with progress_bar(quiet=quiet) as progress:
+    with progress_bar(quiet=quiet) as progress, tasks(scheduler) as runner:
         task = progress.add_task("growing LMT", total=config.max_leaves, status="leaves")
         try:
-            model.fit(X_train, Y_train, progress=lambda n_leaves: progress.update(task, completed=n_leaves))
+            if runner.distributed:  # no progress from the worker: the bar fills when the tree is back
+                [model] = runner.map(_fit, [(model, None)], shared=(X_train, Y_train), name="fit-lmt")
+            else:
+                _fit(X_train, Y_train, model, lambda n_leaves: progress.update(task, completed=n_leaves))
         except ValueError as error:
             raise DockxaiError(f"fit-lmt: {error}; fix the option or the dataset and rerun") from None
         progress.update(task, completed=model.tree_.n_leaves, total=model.tree_.n_leaves)
@@ -118,6 +125,11 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
     metrics = metrics[list(data.lmt_metrics.spec.schema)]
     metrics_path = data.lmt_metrics.write(metrics, record)
     return Summary(model_path, metrics_path, model.tree_.n_leaves, model.tree_.max_depth, fit_seconds, metrics)
+
+
+def _fit(X: pd.DataFrame, Y: pd.DataFrame, model: Any, progress: Callable[[int], None] | None) -> Any:
+    """`model` fitted on the training frames (`progress` gets the number of leaves as it grows)."""
+    return model.fit(X, Y, progress=progress)
 
 
 def _frames(X: np.ndarray, Y: np.ndarray) -> tuple[pd.DataFrame, pd.DataFrame]:

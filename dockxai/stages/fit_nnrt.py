@@ -86,25 +86,28 @@ class Summary:
         return tables
 
 
-def run(config: Config, data: DataDir, *, quiet: bool = False) -> Summary:
-    """Fit, choose and write the NNRTs of `config.action`.
+def run(config: Config, data: DataDir, *, quiet: bool = False, scheduler: str | None = None) -> Summary:
+    """Fit, choose and write the NNRTs of `config.action`: one fit after another here, or one task
+    per (depth, lambda) on the Dask cluster at `scheduler` (`dockxai.parallel`), with the same files.
 
     The dataset is checked before anything is written; problems raise DockxaiError.
     """
+    from dockxai.parallel import tasks
+
     require(fit_footprint(f"fit-nnrt --max-depth {config.max_depth} on {data.episodes.path}", "nnrt",
                           data.episodes.row_count(), leaves=2**config.max_depth))
     episodes = data.episodes.read()
     splits = {name: ActionSplits.of(episodes, name) for name in config.actions}
     tables = {}
-    with progress_bar(quiet=quiet) as progress:
+    with progress_bar(quiet=quiet) as progress, tasks(scheduler) as runner:
         task = progress.add_task("fit-nnrt", total=len(splits) * config.max_depth * len(config.lambdas), status="")
         for name, action_splits in splits.items():
             fits = []
-            for depth in range(1, config.max_depth + 1):
-                for regression_lambda in config.lambdas:
-                    progress.update(task, status=f"{name} depth {depth} lambda {regression_lambda:g}")
-                    fits.append(_fit_one(action_splits, name, depth, regression_lambda, config))
-                    progress.update(task, advance=1)
+            configurations = [(name, depth, value, config) for depth in range(1, config.max_depth + 1)
+                              for value in config.lambdas]
+            for row, model in runner.map(_fit_one, configurations, shared=(action_splits,), name=f"fit-nnrt-{name}"):
+                fits.append((row, model))
+                progress.update(task, advance=1, status=f"{name} depth {row['depth']} lambda {row['regression_lambda']:g}")
             tables[name] = _write_results(data, name, fits, config)
     return Summary(tables)
 

@@ -22,7 +22,7 @@ import math
 import os
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 
@@ -34,6 +34,9 @@ from dockxai.stages._config import at_least, between, check_penalties, one_of
 from dockxai.stages._fitting import ActionSplits, best_fit, check_action, save_depth_model, split_scores
 from dockxai.stages._output import Output, ResultTable
 from dockxai.storage import file_hash, provenance
+
+if TYPE_CHECKING:
+    from dockxai.parallel import Tasks
 
 DEPTH_LIMIT = 20
 """Deepest tree `fit-ort` accepts."""
@@ -58,7 +61,8 @@ class Config:
     deep_restarts: int = 2
     """Restarts per fit at depths 5 and deeper, where a fit costs most."""
     jobs: int = -1
-    """Fits run in parallel over this many processes; -1: all cores. The files do not depend on it."""
+    """Fits run in parallel over this many processes; -1: all cores (with --scheduler: the cluster's workers).
+    The files do not depend on it."""
     min_samples_leaf: int = 20
     """Fewest training samples in a leaf."""
     max_bins: int = 64
@@ -126,44 +130,43 @@ class Summary:
         return tables
 
 
-def run(config: Config, data: DataDir, *, quiet: bool = False, refit: bool = False) -> Summary:
+def run(config: Config, data: DataDir, *, quiet: bool = False, refit: bool = False,
+        scheduler: str | None = None) -> Summary:
     """Fit, choose and write the ORTs of `config.action`; keep the depths a previous run finished
-    for the same inputs and settings unless `refit`.
+    for the same inputs and settings unless `refit`. With a `scheduler` address the fits run on
+    that Dask cluster (`dockxai.parallel`), with the same files.
 
     The dataset is checked before anything is written; problems raise DockxaiError.
     """
+    from dockxai.parallel import tasks
+
     table = data.episodes_table(config.episodes_table)
     jobs = min(os.cpu_count() or 1, len(config.lambdas) * config.max_depth) if config.jobs == -1 else config.jobs
-    require(fit_footprint(f"fit-ort on {table.path}", "ort", table.row_count(), copies=jobs))
+    require(fit_footprint(f"fit-ort on {table.path}", "ort", table.row_count(), copies=1 if scheduler else jobs))
     episodes = table.read()
     splits = {name: ActionSplits.of(episodes, name) for name in config.actions}
     inputs = {table.path.name: file_hash(table.path)}
     finished = {name: {} if refit else _finished_depths(data, config, name, inputs) for name in splits}
     logs = {}
-    with progress_bar(quiet=quiet) as progress:
+    with progress_bar(quiet=quiet) as progress, tasks(scheduler, jobs=config.jobs) as runner:
         todo = sum(config.max_depth - len(depths) for depths in finished.values()) * len(config.lambdas)
         task = progress.add_task("fit-ort", total=todo, status="")
         for name, action_splits in splits.items():
-            rows = _fit_all(data, action_splits, name, config, progress, task, dict(finished[name]))
+            rows = _fit_all(data, action_splits, name, config, progress, task, dict(finished[name]), runner)
             logs[name] = _write_log(data, name, rows, config)
     return Summary(logs, config.kind, {name: tuple(sorted(depths)) for name, depths in finished.items()})
 
 
 def _fit_all(data: DataDir, splits: ActionSplits, action: str, config: Config, progress: Any, task: Any,
-             finished: dict[int, list[dict[str, Any]]]) -> list[dict[str, Any]]:
-    """Fit every (depth, lambda) of one action whose depth is not `finished`, deepest first so that
-    parallel workers stay busy; save each depth's best tree once its fits are in. Returns the log
-    rows of every depth, by depth and lambda."""
-    from joblib import Parallel, delayed
-
-    configurations = [(depth, value) for depth in range(config.max_depth, 0, -1) if depth not in finished
-                      for value in config.lambdas]
-    pending: dict[int, list[tuple[dict[str, Any], Any]]] = {depth: [] for depth, _ in configurations}
-    jobs_iterator = Parallel(n_jobs=config.jobs, return_as="generator_unordered")(
-        delayed(_fit_one)(splits, action, depth, value, config) for depth, value in configurations
-    )
+             finished: dict[int, list[dict[str, Any]]], runner: Tasks) -> list[dict[str, Any]]:
+    """Fit every (depth, lambda) of one action whose depth is not `finished`, one task each,
+    deepest first so that parallel workers stay busy; save each depth's best tree once its fits
+    are in, whatever order they finish in. Returns the log rows of every depth, by depth and lambda."""
+    configurations = [(action, depth, value, config) for depth in range(config.max_depth, 0, -1)
+                      if depth not in finished for value in config.lambdas]
+    pending: dict[int, list[tuple[dict[str, Any], Any]]] = {depth: [] for _, depth, _, _ in configurations}
     inputs = [data.episodes_table(config.episodes_table).path]
-    for row, model in jobs_iterator:
+    for _, (row, model) in runner.unordered(_fit_one, configurations, shared=(splits,), name=f"fit-ort-{action}"):
         progress.update(task, advance=1, status=f"{action} depth {row['depth']} lambda {row['regression_lambda']:g}")
         fits = pending[row["depth"]]
         fits.append((row, model))

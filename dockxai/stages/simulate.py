@@ -28,7 +28,9 @@ from dockxai.stages._output import Output, ResultTable, difference, rate, second
 from dockxai.storage import provenance
 
 if TYPE_CHECKING:
+    from dockxai.agent.policy import AgentFile
     from dockxai.evaluation.models import Configuration, ModelLibrary
+    from dockxai.parallel import TaskMap
     from dockxai.simulation.harbour import Harbour
     from dockxai.simulation.rollout import Rollout
 
@@ -142,10 +144,13 @@ class EpisodesSummary:
         return [ResultTable("simulate", ("quantity", "value"), tuple(rows))]
 
 
-def run(config: Config, data: DataDir, *, quiet: bool = False) -> EpisodeSummary | EpisodesSummary:
-    """Build the controller (agent, or trees replacing some of its actions) and sail."""
+def run(config: Config, data: DataDir, *, quiet: bool = False,
+        scheduler: str | None = None) -> EpisodeSummary | EpisodesSummary:
+    """Build the controller (agent, or trees replacing some of its actions) and sail. With a
+    `scheduler` address, `--episodes` runs on that Dask cluster in chunks of starts
+    (`dockxai.parallel`), with the same table."""
     from dockxai.agent.policy import load_policy, use_one_thread
-    from dockxai.evaluation.models import GroupedController, ModelLibrary
+    from dockxai.evaluation.models import Configuration, GroupedController, ModelLibrary
 
     if config.episodes is not None:
         require(rollout_footprint(f"simulate --episodes {config.episodes}", episodes=config.episodes,
@@ -154,21 +159,19 @@ def run(config: Config, data: DataDir, *, quiet: bool = False) -> EpisodeSummary
         require(Footprint(f"simulate --seconds {config.seconds}", "--seconds", config.seconds, RECORDED_VESSEL_SECOND))
     agent = load_policy(config.agent)
     use_one_thread()
-    controller, label = agent.policy.act, "agent"
+    inputs = [agent.path] if agent.path else []
+    configuration = None
     if config.replace:
         configuration = parse_replacement(config.replace, ModelLibrary(data), lambda kind, action: best_depth(data, kind, action))
-        if config.episodes is not None:  # the agent sails the same starts beside the trees: a paired comparison
-            from dockxai.evaluation.models import Configuration
+    if config.episodes is not None:  # with trees, the agent sails the same starts beside them: a paired comparison
+        from dockxai.parallel import tasks
 
-            groups = [configuration, Configuration("agent")]
-            controller = GroupedController(agent.policy.act, groups, config.episodes)
-            inputs = [agent.path] if agent.path else []
-            return _many(config, data, controller, configuration.name, inputs, quiet, paired=True)
-        controller, label = GroupedController(agent.policy.act, [configuration], 1), configuration.name
-    inputs = [agent.path] if agent.path else []
-    if config.episodes is not None:
-        return _many(config, data, controller, label, inputs, quiet)
-    return _one(config, data, controller, label, inputs, quiet)
+        groups = [Configuration("agent")] if configuration is None else [configuration, Configuration("agent")]
+        with tasks(scheduler) as runner:
+            return _many(config, data, agent, groups, inputs, quiet, runner.map if runner.distributed else None)
+    if configuration is None:
+        return _one(config, data, agent.policy.act, "agent", inputs, quiet)
+    return _one(config, data, GroupedController(agent.policy.act, [configuration], 1), configuration.name, inputs, quiet)
 
 
 def _one(config: Config, data: DataDir, controller: Any, label: str, inputs: list[Path], quiet: bool) -> EpisodeSummary:
@@ -203,48 +206,39 @@ def _one(config: Config, data: DataDir, controller: Any, label: str, inputs: lis
                           float(result.least_d_obs[0]), trace_path)
 
 
-def _many(config: Config, data: DataDir, controller: Any, label: str, inputs: list[Path], quiet: bool,
-          paired: bool = False) -> EpisodesSummary:
-    """`config.episodes` random starts of the phase, batched; writes one row per episode. With
-    `paired`, the controller drives two groups (trees, then the agent) over the same starts."""
+def _many(config: Config, data: DataDir, agent: AgentFile, groups: list[Configuration], inputs: list[Path],
+          quiet: bool, task_map: TaskMap | None = None) -> EpisodesSummary:
+    """`config.episodes` random starts of the phase sailed by the first of `groups` (then, when
+    there are two, by the agent on the same starts: a paired comparison) through `sail`, batched
+    here or in tasks of `task_map`; writes one row per episode of the first group."""
+    from dockxai.evaluation.closed_loop import sail
     from dockxai.evaluation.depth_choice import Outcome, paired_verdict
     from dockxai.evaluation.metrics import rate_summary
     from dockxai.simulation.phases import start_region
-    from dockxai.simulation.rollout import rollout
 
     eta, nu, target = start_region(config.phase).sample(np.random.default_rng(config.seed), config.episodes)
-    groups = 2 if paired else 1
-    with progress_bar(quiet=quiet) as bar:
-        task = bar.add_task(f"{config.episodes} episodes", total=config.seconds,
-                            status=label + (" and the agent" if paired else ""))
-        result = rollout(controller, np.tile(eta, (groups, 1)), np.tile(nu, (groups, 1)), np.tile(target, (groups, 1)),
-                         config.seconds, record=False, on_step=lambda k: bar.update(task, completed=k))
+    label = groups[0].name
+    outcomes = sail(agent, groups, eta, nu, target, config.seconds, quiet=quiet, task_map=task_map,
+                    description=f"{config.episodes} episodes: {label}" + (" and the agent" if len(groups) > 1 else ""))
     n = config.episodes
-    mine = slice(0, n)
+    mine = outcomes.iloc[:n]
+    collided, docked = mine["collided"].to_numpy(bool), mine["docked"].to_numpy(bool)
     record = provenance("simulate", parameters={"episodes": n, "phase": config.phase,
                                                 "seconds": config.seconds, "controller": label},
                         seed=config.seed, inputs=inputs)
-    path = data.simulate_episodes.write(episode_table(eta, nu, _group(result, mine)), record)
-    mean_time = float(np.nanmean(result.time_to_dock[mine])) if result.docked[mine].any() else float("nan")
-    agent = None
-    if paired:
-        theirs = slice(n, 2 * n)
-        collided, docked = rate_summary(result.collided[theirs]), rate_summary(result.docked[theirs])
-        verdict = paired_verdict(Outcome(result.collided[mine], result.docked[mine]),
-                                 Outcome(result.collided[theirs], result.docked[theirs]))
-        agent = {"collided": collided["rate"], "collided_low": collided["low"], "collided_high": collided["high"],
-                 "docked": docked["rate"], "docked_low": docked["low"], "docked_high": docked["high"], **verdict}
-    return EpisodesSummary(n, config.phase, config.seconds, rate_summary(result.collided[mine]),
-                           rate_summary(result.docked[mine]), mean_time, path, agent)
-
-
-def _group(result: Rollout, rows: slice) -> Rollout:
-    """The per-vessel outcomes of some vessels of a rollout (no traces)."""
-    from dataclasses import replace
-
-    return replace(result, collided=result.collided[rows], docked=result.docked[rows],
-                   time_to_dock=result.time_to_dock[rows], least_d_obs=result.least_d_obs[rows],
-                   returns=result.returns[rows])
+    path = data.simulate_episodes.write(episode_table(eta, nu, mine), record)
+    mean_time = float(np.nanmean(mine["time_to_dock"])) if docked.any() else float("nan")
+    summary = None
+    if len(groups) > 1:
+        theirs = outcomes.iloc[n:]
+        their_collided, their_docked = theirs["collided"].to_numpy(bool), theirs["docked"].to_numpy(bool)
+        collided_rate, docked_rate = rate_summary(their_collided), rate_summary(their_docked)
+        verdict = paired_verdict(Outcome(collided, docked), Outcome(their_collided, their_docked))
+        summary = {"collided": collided_rate["rate"], "collided_low": collided_rate["low"],
+                   "collided_high": collided_rate["high"], "docked": docked_rate["rate"],
+                   "docked_low": docked_rate["low"], "docked_high": docked_rate["high"], **verdict}
+    return EpisodesSummary(n, config.phase, config.seconds, rate_summary(collided), rate_summary(docked), mean_time, path,
+                           summary)
 
 
 def trace_frame(result: Rollout, vessel: int = 0) -> pd.DataFrame:
@@ -270,13 +264,14 @@ def trace_frame(result: Rollout, vessel: int = 0) -> pd.DataFrame:
     return frame
 
 
-def episode_table(eta: np.ndarray, nu: np.ndarray, result: Rollout) -> pd.DataFrame:
-    """One row per episode: start state, outcome, time to dock (s), least d_obs (m)."""
+def episode_table(eta: np.ndarray, nu: np.ndarray, outcomes: pd.DataFrame) -> pd.DataFrame:
+    """One row per episode: start state, outcome, time to dock (s), least d_obs (m); `outcomes`
+    are one configuration's rows of `sail`, in episode order."""
     return pd.DataFrame({
         "episode": np.arange(len(eta), dtype=np.int64),
         "x0": eta[:, 0], "y0": eta[:, 1], "psi0": eta[:, 2], "u0": nu[:, 0],
-        "collided": result.collided, "docked": result.docked,
-        "time_to_dock": result.time_to_dock, "least_d_obs": result.least_d_obs,
+        "collided": outcomes["collided"].to_numpy(bool), "docked": outcomes["docked"].to_numpy(bool),
+        "time_to_dock": outcomes["time_to_dock"].to_numpy(float), "least_d_obs": outcomes["least_d_obs"].to_numpy(float),
     })
 
 
