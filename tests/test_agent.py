@@ -251,3 +251,28 @@ def test_an_action_does_not_depend_on_the_rest_of_its_batch():
         np.testing.assert_array_equal(policy.act(states[start:start + n]), whole[start:start + n], err_msg=f"{n} states")
     with torch.no_grad():
         np.testing.assert_allclose(whole, policy(torch.as_tensor(states)).double().numpy(), atol=1e-5)
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_an_action_does_not_depend_on_the_number_of_threads(threads):
+    """`evaluate --threads 2` here and one thread per task on a cluster's worker sail the same
+    vessels: a batch's rows come out the same whatever the threads of the inference."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from dockxai.agent.policy import MIN_BATCH, inference_threads, load_policy
+
+    policy = load_policy().policy
+    states = random_states(8 * MIN_BATCH).astype(np.float64)
+    previous = torch.get_num_threads(), max((pool["num_threads"] for pool in threadpool_info()
+                                             if pool["user_api"] == "blas"), default=1)
+    try:
+        inference_threads(1)
+        whole = policy.act(states)
+        inference_threads(threads)
+        rng = np.random.default_rng(1)
+        for n in (1, 5, MIN_BATCH + 1, 3 * MIN_BATCH - 7, len(states)):
+            rows = rng.choice(len(states), n, replace=False)
+            np.testing.assert_array_equal(policy.act(states[rows]), whole[rows], err_msg=f"{n} states, {threads} threads")
+    finally:
+        torch.set_num_threads(previous[0])
+        threadpool_limits(limits=previous[1], user_api="blas")
