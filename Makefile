@@ -13,7 +13,9 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.install.stamp
 DATA ?= data
 SEED ?= 0
-DOCKXAI := $(BIN)/dockxai --data-dir $(DATA) --seed $(SEED)
+# A Dask scheduler (make all SCHEDULER=tcp://host:8786): the fits and closed loops run on its workers.
+SCHEDULER ?=
+DOCKXAI := $(BIN)/dockxai --data-dir $(DATA) --seed $(SEED)$(if $(SCHEDULER), --scheduler $(SCHEDULER))
 # Fits run side by side, so their progress bars are off (their tables still print).
 FIT := $(DOCKXAI) --quiet
 ACTIONS := f1 f2 f3 a1 a2

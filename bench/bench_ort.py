@@ -18,16 +18,13 @@ import time
 from pathlib import Path
 
 import lightgbm
-import numpy as np
-import pandas as pd
 from sklearn.metrics import r2_score
 
 sys.path.insert(0, str(Path(__file__).parent))
-from synthetic import docking_like  # noqa: E402
+from synthetic import synthetic_episodes  # noqa: E402
 
-from dockxai import ACTION_COLUMNS, POSE_COLUMNS, STATE_COLUMNS  # noqa: E402
 from dockxai.dataset import split_arrays  # noqa: E402
-from dockxai.layout import TABLES, DataDir  # noqa: E402
+from dockxai.layout import DataDir  # noqa: E402
 from dockxai.stages import fit_ort  # noqa: E402
 from dockxai.storage import provenance  # noqa: E402
 from dockxai.trees import LinearModelTreeRegressor, OptimalTreeRegressor  # noqa: E402
@@ -39,22 +36,6 @@ JOBS = 2
 MIN_SAMPLES_LEAF = 20
 MAX_BINS = 64
 TARGET_SECONDS = 300.0
-
-
-def synthetic_episodes(n_rows: int, n_episodes: int = 500) -> pd.DataFrame:
-    """The stand-in in the episodes schema: episodes split 80 / 5 / 15 % train / validation / test."""
-    X, Y = docking_like(n_rows, seed=0)
-    episode = np.arange(n_rows) * n_episodes // n_rows
-    frame = pd.DataFrame(X, columns=list(STATE_COLUMNS))
-    frame[list(ACTION_COLUMNS)] = Y
-    frame[list(POSE_COLUMNS)] = 0.0
-    frame.insert(0, "episode", episode.astype(np.int64))
-    frame.insert(1, "t", (np.arange(n_rows) - np.searchsorted(episode, episode)).astype(np.int64))
-    split = np.select([episode < 0.80 * n_episodes, episode < 0.85 * n_episodes], ["train", "validation"], "test")
-    frame.insert(2, "split", split)
-    frame["collided"] = False
-    frame["docked"] = False
-    return frame[list(TABLES["episodes"].schema)]
 
 
 def prepare(data_dir: Path, quick: bool) -> str:

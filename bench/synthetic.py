@@ -8,8 +8,10 @@ nonlinear and bounded in [-1, 1] like the agent's normalized actions.
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 
-from dockxai import ACTION_COLUMNS, STATE_COLUMNS
+from dockxai import ACTION_COLUMNS, POSE_COLUMNS, STATE_COLUMNS
+from dockxai.layout import TABLES
 
 STATE_LOW = np.array([-400.0, -400.0, 0.0, -1.0, -0.4, -0.02, 0.0, -np.pi, -np.pi / 2])
 STATE_HIGH = np.array([400.0, 400.0, 0.0, 2.0, 0.4, 0.02, 250.0, np.pi, np.pi / 2])
@@ -26,3 +28,19 @@ def docking_like(n_rows: int, *, seed: int = 0, hidden: int = 64) -> tuple[np.nd
     W2 = net.normal(0, 1.5 / np.sqrt(hidden), (hidden, len(ACTION_COLUMNS)))
     Y = np.tanh(np.tanh(Z @ W1 + net.normal(0, 0.3, hidden)) @ W2)
     return X, Y
+
+
+def synthetic_episodes(n_rows: int, n_episodes: int = 500) -> pd.DataFrame:
+    """The stand-in in the episodes schema: episodes split 80 / 5 / 15 % train / validation / test."""
+    X, Y = docking_like(n_rows, seed=0)
+    episode = np.arange(n_rows) * n_episodes // n_rows
+    frame = pd.DataFrame(X, columns=list(STATE_COLUMNS))
+    frame[list(ACTION_COLUMNS)] = Y
+    frame[list(POSE_COLUMNS)] = 0.0
+    frame.insert(0, "episode", episode.astype(np.int64))
+    frame.insert(1, "t", (np.arange(n_rows) - np.searchsorted(episode, episode)).astype(np.int64))
+    split = np.select([episode < 0.80 * n_episodes, episode < 0.85 * n_episodes], ["train", "validation"], "test")
+    frame.insert(2, "split", split)
+    frame["collided"] = False
+    frame["docked"] = False
+    return frame[list(TABLES["episodes"].schema)]

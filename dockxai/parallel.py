@@ -9,6 +9,12 @@ task is one `Client.submit`, and the results come back in task order (`map`) or 
 with their index (`unordered`). Only arrays and fitted models travel; the data directory stays
 with the client.
 
+What travels is pickled by this module (protocol 4), not by Dask: Dask hands a worker its arrays
+as views into the received message, often not even 8-byte aligned, and numpy sums a misaligned
+array in another order than an aligned one, which changes the last bits of a fit. Unpickled here,
+every array is a fresh aligned copy, as in a local process, so a task computes what it would
+compute here.
+
 A worker lost mid-run is Dask's to handle: its tasks run again elsewhere. When it held the only
 copy of the scattered inputs, the tasks that needed them are cancelled; they are submitted again
 with the inputs scattered anew. A task's result never depends on where it ran: its seed comes
@@ -17,6 +23,7 @@ from its arguments (the run's seed and the task's key), never from the worker.
 
 from __future__ import annotations
 
+import pickle
 import uuid
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -106,7 +113,7 @@ class ClusterTasks(Tasks):
             handles = self._scatter(shared)
             running = {}
             for k in waiting:
-                future = self.client.submit(_checked, __version__, function, handles, arguments[k], pure=False,
+                future = self.client.submit(_checked, __version__, function, handles, _pack(arguments[k]), pure=False,
                                             key=f"{prefix}-{k}-{attempt}")
                 running[future.key] = (future, k)
             lost = []
@@ -116,7 +123,7 @@ class ClusterTasks(Tasks):
                     if future.status == "cancelled":
                         lost.append(index)
                         continue
-                    yield index, self._result(future, name)
+                    yield index, pickle.loads(self._result(future, name))
             finally:
                 self.client.cancel([*handles, *(future for future, _ in running.values())], force=True)
             if not lost:
@@ -127,8 +134,8 @@ class ClusterTasks(Tasks):
                            f"{RESUBMISSIONS + 1} times; check the workers of {self.address} and rerun")
 
     def _scatter(self, shared: tuple[Any, ...]) -> list[Any]:
-        """The shared inputs on the cluster, once (the workers copy them among themselves)."""
-        return self.client.scatter(list(shared), hash=False) if shared else []
+        """The shared inputs on the cluster, once, pickled (the workers copy them among themselves)."""
+        return self.client.scatter([_pack(shared)], hash=False)
 
     def _result(self, future: Any, name: str) -> Any:
         from distributed.scheduler import KilledWorker
@@ -148,14 +155,24 @@ def _indexed(index: int, function: Callable[..., Any], shared: tuple[Any, ...], 
     return index, function(*shared, *arguments)
 
 
-def _checked(version: str, function: Callable[..., Any], shared: list[Any], arguments: tuple[Any, ...]) -> Any:
-    """Run one task on a worker, if the worker runs the client's dockxai."""
+def _checked(version: str, function: Callable[..., Any], shared: list[bytes], arguments: bytes) -> bytes:
+    """Run one task on a worker, if the worker runs the client's dockxai: `function(*shared,
+    *arguments)` of the pickled shared inputs and arguments, pickled."""
     from dockxai import __version__
 
     if __version__ != version:
         raise DockxaiError(f"a Dask worker runs dockxai {__version__}, this client {version}: install dockxai {version} "
                            f"on every worker ({INSTALL})")
-    return function(*shared, *arguments)
+    [inputs] = shared
+    return _pack(function(*pickle.loads(inputs), *pickle.loads(arguments)))
+
+
+def _pack(value: Any) -> bytes:
+    """`value` pickled so that its arrays unpickle as aligned copies (see the module's docstring);
+    functions and closures as cloudpickle pickles them."""
+    import cloudpickle
+
+    return cloudpickle.dumps(value, protocol=4)
 
 
 @contextmanager

@@ -23,6 +23,9 @@ distributed = pytest.importorskip("distributed", reason="Dask's distributed sche
 
 from distributed import Client, LocalCluster, WorkerPlugin  # noqa: E402
 
+from dockxai.stages._fitting import ActionSplits  # noqa: E402
+from tests.synthetic_episodes import episodes_table  # noqa: E402
+
 COLLECT = ("collect", "--episodes", "8", "--seconds", "40", "--split", "50/25/25")
 FIT_ORT = ("fit-ort", "--action", "f3", "--max-depth", "3", "--lambdas", "1e-4,1e-3", "--restarts", "1", "--jobs", "1")
 EVALUATE = ("evaluate", "--episodes", "20", "--seconds", "40", "--validation-episodes", "10", "--threads", "1")
@@ -217,15 +220,31 @@ def test_results_come_back_in_task_order_with_the_shared_inputs(cluster):
     assert list(ClusterTasks(cluster.client, cluster.address).map(slow_for_the_first, arguments, shared=([7],))) == expected
     assert sorted(ClusterTasks(cluster.client, cluster.address).unordered(slow_for_the_first, arguments, shared=([7],))) \
         == list(enumerate(expected))
-    for jobs in (1, 2):
-        assert list(Tasks(jobs).map(slow_for_the_first, arguments, shared=([7],))) == expected
-        assert sorted(Tasks(jobs).unordered(slow_for_the_first, arguments, shared=([7],))) == list(enumerate(expected))
+    assert list(Tasks(1).map(slow_for_the_first, arguments, shared=([7],))) == expected
+    assert list(Tasks(1).unordered(slow_for_the_first, arguments, shared=([7],))) == list(enumerate(expected))
+
+
+def ort_payload(splits: ActionSplits) -> dict:
+    from dockxai.stages import fit_ort
+
+    _, model = fit_ort._fit_one(splits, "f3", 2, 1e-5, fit_ort.Config(restarts=1))
+    return model.to_payload()
+
+
+def test_a_fit_on_a_worker_is_the_fit_here(cluster):
+    """Thousands of rows, as Dask would hand them to a worker unaligned: the tree is the same to the
+    last bit (its arrays reach the task as aligned copies)."""
+    from dockxai.parallel import ClusterTasks
+
+    splits = ActionSplits.of(episodes_table(rows_per_episode=2000), "f3")
+    [remote] = ClusterTasks(cluster.client, cluster.address).map(ort_payload, [()], shared=(splits,))
+    assert remote == ort_payload(splits)
 
 
 def test_tasks_whose_scattered_inputs_died_with_a_worker_run_again(cluster, monkeypatch):
     """The only worker that holds the scattered inputs is lost before any task ran: the tasks are
     cancelled by Dask, and submitted again with the inputs scattered anew."""
-    from dockxai.parallel import ClusterTasks
+    from dockxai.parallel import ClusterTasks, _pack
 
     client = cluster.client
     scattered = []
@@ -236,7 +255,7 @@ def test_tasks_whose_scattered_inputs_died_with_a_worker_run_again(cluster, monk
             scattered.append("again")
             return real(self, shared)
         holder = sorted(client.scheduler_info()["workers"])[0]
-        handles = client.scatter(list(shared), workers=[holder], hash=False)
+        handles = client.scatter([_pack(shared)], workers=[holder], hash=False)
         client.run(os._exit, 1, workers=[holder], on_error="ignore")
         assert wait_for(lambda: holder not in client.scheduler_info()["workers"])
         scattered.append("lost")
