@@ -139,16 +139,16 @@ def main_options(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars."),
     lock_wait: float = typer.Option(600.0, envvar="DOCKXAI_LOCK_WAIT", min=0.0,
                                     help="Seconds to wait for files another dockxai process is using; 0 fails at once."),
-    scheduler: str = typer.Option("", envvar="DOCKXAI_SCHEDULER", metavar="ADDRESS",
-                                  help="Dask scheduler (tcp://host:8786) that fit-lmt, fit-ort, fit-nnrt, evaluate, "
-                                       "simulate --episodes and dagger submit their tasks to (--jobs then has no "
-                                       "effect; needs pip install dockxai[cluster]); the files are the same. Unset: "
-                                       "everything runs on this machine."),
+    scheduler: str | None = typer.Option(None, envvar="DOCKXAI_SCHEDULER", metavar="ADDRESS",
+                                         help="Dask scheduler (tcp://host:8786) that fit-lmt, fit-ort, fit-nnrt, "
+                                              "evaluate, simulate --episodes and dagger submit their tasks to, for the "
+                                              "same files (needs pip install dockxai[cluster]; docs/cluster.md). "
+                                              "Unset: everything runs on this machine."),
     version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version."),
 ) -> None:
     """Global options come before the subcommand: dockxai --data-dir D --seed 3 collect ..."""
     context.obj = Settings(data=DataDir(data_dir), seed=seed, quiet=quiet, lock_wait=lock_wait,
-                           scheduler=scheduler.strip() or None)
+                           scheduler=(scheduler or "").strip() or None)
 
 
 @app.command("train-agent")
