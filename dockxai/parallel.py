@@ -107,6 +107,8 @@ class ClusterTasks(Tasks):
 
         from dockxai import __version__
 
+        if not arguments:
+            return
         prefix = f"{name or getattr(function, '__name__', 'task')}-{uuid.uuid4().hex[:12]}"
         waiting = list(range(len(arguments)))
         for attempt in range(RESUBMISSIONS + 1):

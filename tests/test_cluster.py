@@ -16,6 +16,7 @@ import types
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import pandas as pd
 import pytest
 
 distributed = pytest.importorskip("distributed", reason="Dask's distributed scheduler is not installed "
@@ -23,8 +24,10 @@ distributed = pytest.importorskip("distributed", reason="Dask's distributed sche
 
 from distributed import Client, LocalCluster, WorkerPlugin  # noqa: E402
 
+from dockxai import ACTION_COLUMNS  # noqa: E402
 from dockxai.stages._fitting import ActionSplits  # noqa: E402
 from tests.synthetic_episodes import episodes_table  # noqa: E402
+from tests.synthetic_formulas import write_front  # noqa: E402
 
 COLLECT = ("collect", "--episodes", "8", "--seconds", "40", "--split", "50/25/25")
 FIT_ORT = ("fit-ort", "--action", "f3", "--max-depth", "3", "--lambdas", "1e-4,1e-3", "--restarts", "1", "--jobs", "1")
@@ -37,6 +40,10 @@ OTHERS = (  # the other stages that take --scheduler, at tiny sizes
     ("dagger", "--model", "ort", "--depth", "1", "--iterations", "1", "--episodes", "2", "--seconds", "20",
      "--validation-episodes", "9", "--validation-seconds", "30", "--jobs", "1"),
 )
+pytestmark = pytest.mark.filterwarnings("ignore:Port 8787 is already in use")  # a second cluster's status page
+
+FORMULAS = ("0.05", "0.5 * tanh(u)", "0.5 * tanh(u) - 0.001 * x_tilde")
+"""Each action's formula front: evaluate sails formulas too."""
 EPISODES_PER_TASK = 7
 """Chunks of starts this small give every configuration of the closed loops several tasks."""
 
@@ -101,6 +108,16 @@ def dockxai(root: Path, *arguments: str, scheduler: str | None = None) -> int:
     return 0
 
 
+def pipeline(root: Path, scheduler: str | None = None) -> None:
+    """collect, a formula front per action (hand-written), fit-ort up to depth 3, evaluate and the
+    other parallel stages, into `root`."""
+    assert dockxai(root, *COLLECT, scheduler=scheduler) == 0
+    for action in ACTION_COLUMNS:
+        write_front(root, action, FORMULAS)
+    for command in (FIT_ORT, EVALUATE, *OTHERS):
+        assert dockxai(root, *command, scheduler=scheduler) == 0, command
+
+
 def files(root: Path) -> dict[str, bytes]:
     """Every file a run left (its locks aside), by path."""
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
@@ -131,22 +148,21 @@ def cluster(patched) -> Iterator[types.SimpleNamespace]:
 
 @pytest.fixture(scope="module")
 def local_run(tmp_path_factory, patched) -> Path:
-    """collect, fit-ort up to depth 3, evaluate and the other stages, here."""
+    """`pipeline` here."""
     root = tmp_path_factory.mktemp("local")
-    for command in (COLLECT, FIT_ORT, EVALUATE, *OTHERS):
-        assert dockxai(root, *command) == 0, command
+    pipeline(root)
     return root
 
 
 def test_the_cluster_gives_the_files_of_a_local_run(local_run, cluster, tmp_path):
     root = tmp_path / "cluster"
-    for command in (COLLECT, FIT_ORT, EVALUATE, *OTHERS):
-        assert dockxai(root, *command, scheduler=cluster.address) == 0, command
+    pipeline(root, cluster.address)
     local, remote = files(local_run), files(root)
     assert sorted(remote) == sorted(local)
     assert {"models/ort/f3/depth_3.json", "metrics/ort_f3.parquet", "evaluation/closed_loop.parquet",
             "evaluation/outcomes.parquet", "models/lmt.json", "metrics/nnrt_f3.parquet", "simulate/episodes.parquet",
             "metrics/dagger_ort_1.parquet", "models/dagger-ort/f1/depth_1.json"} <= set(local)
+    assert "sr:all:best" in set(pd.read_parquet(root / "evaluation" / "closed_loop.parquet")["configuration"])
     assert [name for name in local if remote[name] != local[name]] == []
 
 
@@ -294,3 +310,29 @@ def test_without_distributed_the_scheduler_option_names_the_extra(tmp_path, run_
     code, _, err = run_cli("--data-dir", str(tmp_path), "simulate", "--episodes", "2", "--seconds", "5")
     assert code == 1
     assert "pip install dockxai[cluster]" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_worker_of_another_version_is_one_line(cluster, monkeypatch):
+    import dockxai
+    from dockxai.errors import DockxaiError
+    from dockxai.parallel import ClusterTasks
+
+    monkeypatch.setattr(dockxai, "__version__", "0.0.0-other")  # the client's version, as the tasks see it
+    with pytest.raises(DockxaiError, match=r"a Dask worker runs dockxai .*, this client 0\.0\.0-other: install"):
+        list(ClusterTasks(cluster.client, cluster.address).map(slow_for_the_first, [(0, 1)], shared=([1],)))
+
+
+def end_the_worker() -> None:
+    os._exit(1)
+
+
+def test_a_task_that_ends_its_workers_stops_the_stage_in_one_line():
+    import dask
+
+    from dockxai.errors import DockxaiError
+    from dockxai.parallel import ClusterTasks
+
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}), local_cluster() as cluster, \
+            Client(cluster) as client:
+        with pytest.raises(DockxaiError, match="a task ended the Dask worker running it again and again"):
+            list(ClusterTasks(client, cluster.scheduler_address).map(end_the_worker, [()], name="fit-ort"))
