@@ -1,8 +1,8 @@
 """`fit-ort` through `--scheduler`: the depth sweep of one action here and on a Dask LocalCluster.
 
-Runs the real stage (action f3, depths 1..MAX_DEPTH, the four lambdas of thesis Table 3.4, 4
-restarts) three times on the same episodes: here over --jobs 2 processes, then on a LocalCluster
-(worker processes on the loopback address, one thread each) of 1 and of 2 workers. Each run starts
+Runs the real stage (action f3, depths 1..MAX_DEPTH, fit-ort's lambdas and restarts) three times
+on the same episodes: here over --jobs 2 processes, then on a LocalCluster (worker processes on
+the loopback address, one thread each) of 1 and of 2 workers. Each run starts
 warm (its processes have loaded the compiled kernels; the cluster is up), as on a cluster that
 serves many stages. Prints the wall time of each, the ratio of the 2-worker cluster's to the local
 time (target <= 1.3 on 2 cores: the cluster's overhead) and whether the three runs wrote the same
@@ -83,7 +83,8 @@ def main() -> None:
             if root != roots["local"]:
                 shutil.copy(first.episodes.path, DataDir(root).episodes.path)
         print(f"fit-ort {ACTION}, depths 1..{max_depth} x {len(config.lambdas)} lambdas, {config.restarts} restarts "
-              f"({max_depth * len(config.lambdas)} tasks); data: {source}", flush=True)
+              f"({config.deep_restarts} past depth {fit_ort.READABLE_DEPTH}; {max_depth * len(config.lambdas)} tasks); "
+              f"data: {source}", flush=True)
 
         from joblib import Parallel, delayed
 
