@@ -23,13 +23,11 @@ from pathlib import Path
 from distributed import Client, LocalCluster
 
 sys.path.insert(0, str(Path(__file__).parent))
-from synthetic import synthetic_episodes  # noqa: E402
+from synthetic import episodes_into  # noqa: E402
 
 from dockxai.layout import DataDir  # noqa: E402
 from dockxai.stages import fit_ort  # noqa: E402
-from dockxai.storage import provenance  # noqa: E402
 
-DATA = Path(__file__).parents[1] / "data"
 ACTION = "f3"
 MAX_DEPTH = 6
 JOBS = 2
@@ -72,16 +70,10 @@ def main() -> None:
         roots = {name: Path(temporary) / name for name in ("local", "1 worker", "2 workers")}
         for root in roots.values():
             root.mkdir()
-        first = DataDir(roots["local"])
-        if (DATA / "episodes.parquet").exists() and not arguments.quick:
-            shutil.copy(DATA / "episodes.parquet", first.episodes.path)
-            source = "copy of data/episodes.parquet"
-        else:
-            first.episodes.write(synthetic_episodes(rows), provenance("bench", seed=0))
-            source = f"synthetic docking_like, {rows} rows"
+        source = episodes_into(roots["local"], rows, collected=not arguments.quick)
         for root in roots.values():
             if root != roots["local"]:
-                shutil.copy(first.episodes.path, DataDir(root).episodes.path)
+                shutil.copy(DataDir(roots["local"]).episodes.path, DataDir(root).episodes.path)
         print(f"fit-ort {ACTION}, depths 1..{max_depth} x {len(config.lambdas)} lambdas, {config.restarts} restarts "
               f"({config.deep_restarts} past depth {fit_ort.READABLE_DEPTH}; {max_depth * len(config.lambdas)} tasks); "
               f"data: {source}", flush=True)

@@ -11,7 +11,6 @@ the time of one ORT fit grows with the number of rows. Target: the whole stage <
 
 from __future__ import annotations
 
-import shutil
 import sys
 import tempfile
 import time
@@ -21,31 +20,19 @@ import lightgbm
 from sklearn.metrics import r2_score
 
 sys.path.insert(0, str(Path(__file__).parent))
-from synthetic import synthetic_episodes  # noqa: E402
+from synthetic import episodes_into  # noqa: E402
 
 from dockxai.dataset import split_arrays  # noqa: E402
 from dockxai.layout import DataDir  # noqa: E402
 from dockxai.stages import fit_ort  # noqa: E402
-from dockxai.storage import provenance  # noqa: E402
 from dockxai.trees import LinearModelTreeRegressor, OptimalTreeRegressor  # noqa: E402
 
-DATA = Path(__file__).parents[1] / "data"
 ACTION = "f3"
 RESTARTS = 4
 JOBS = 2
 MIN_SAMPLES_LEAF = 20
 MAX_BINS = 64
 TARGET_SECONDS = 300.0
-
-
-def prepare(data_dir: Path, quick: bool) -> str:
-    """Put an episodes table into data_dir; returns where it came from."""
-    if (DATA / "episodes.parquet").exists() and not quick:
-        shutil.copy(DATA / "episodes.parquet", DataDir(data_dir).episodes.path)
-        return "copy of data/episodes.parquet"
-    n_rows = 30_000 if quick else 194_000
-    DataDir(data_dir).episodes.write(synthetic_episodes(n_rows), provenance("bench", seed=0))
-    return f"synthetic docking_like, {n_rows} rows"
 
 
 def peer_fit(model, X, y, X_val, y_val) -> tuple[float, float]:
@@ -71,7 +58,7 @@ def main() -> None:
     max_depth = 5 if quick else 10
     with tempfile.TemporaryDirectory() as temporary:
         data_dir = Path(temporary)
-        source = prepare(data_dir, quick)
+        source = episodes_into(data_dir, 30_000 if quick else 194_000, collected=not quick)
         episodes = DataDir(data_dir).episodes.read()
         X, Y = split_arrays(episodes, "train", (ACTION,))
         X_val, Y_val = split_arrays(episodes, "validation", (ACTION,))

@@ -7,11 +7,18 @@ nonlinear and bounded in [-1, 1] like the agent's normalized actions.
 
 from __future__ import annotations
 
+import shutil
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 
 from dockxai import ACTION_COLUMNS, POSE_COLUMNS, STATE_COLUMNS
-from dockxai.layout import TABLES
+from dockxai.layout import TABLES, DataDir
+from dockxai.storage import provenance
+
+DATA = Path(__file__).parents[1] / "data"
+"""The repository's data directory, where `make all` puts the collected episodes."""
 
 STATE_LOW = np.array([-400.0, -400.0, 0.0, -1.0, -0.4, -0.02, 0.0, -np.pi, -np.pi / 2])
 STATE_HIGH = np.array([400.0, 400.0, 0.0, 2.0, 0.4, 0.02, 250.0, np.pi, np.pi / 2])
@@ -44,3 +51,13 @@ def synthetic_episodes(n_rows: int, n_episodes: int = 500) -> pd.DataFrame:
     frame["collided"] = False
     frame["docked"] = False
     return frame[list(TABLES["episodes"].schema)]
+
+
+def episodes_into(data_dir: Path, rows: int, *, collected: bool = True) -> str:
+    """Put an episodes table into data_dir: a copy of data/episodes.parquet if `collected` and it
+    exists, else `synthetic_episodes(rows)`; returns which."""
+    if collected and (DATA / "episodes.parquet").exists():
+        shutil.copy(DATA / "episodes.parquet", DataDir(data_dir).episodes.path)
+        return "copy of data/episodes.parquet"
+    DataDir(data_dir).episodes.write(synthetic_episodes(rows), provenance("bench", seed=0))
+    return f"synthetic docking_like, {rows} rows"
