@@ -222,10 +222,22 @@ def test_every_file_is_written_through_an_atomic_path():
     assert unguarded == []
 
 
+TRANSPORT = PACKAGE / "parallel.py"
+"""The one module that pickles: messages between the client and its own Dask workers (Dask pickles
+what it sends anyway); it never reads or writes a file."""
+
+
 def test_nothing_is_loaded_with_pickle():
-    """No pickle, joblib.load or numpy allow_pickle anywhere; every torch.load is weights_only=True."""
+    """No pickle, joblib.load or numpy allow_pickle anywhere but the cluster transport, which opens
+    no file; every torch.load is weights_only=True."""
     found = []
+    transport = ast.parse(TRANSPORT.read_text())
+    opened = [ast.unparse(node) for node in ast.walk(transport) if isinstance(node, ast.Call)
+              and ast.unparse(node.func).split(".")[-1] in ("open", "read_bytes", "read_text", "load", "write_bytes")]
+    assert opened == []
     for path in sorted(PACKAGE.rglob("*.py")):
+        if path == TRANSPORT:
+            continue
         for node in ast.walk(ast.parse(path.read_text())):
             text = ast.unparse(node) if isinstance(node, (ast.Call, ast.Import, ast.ImportFrom)) else ""
             if isinstance(node, (ast.Import, ast.ImportFrom)) and ("pickle" in text or "dill" in text):
