@@ -90,7 +90,7 @@ class Config:
     validation_episodes: int = 300
     """Fixed closed-loop validation starts on which the iterations are compared (not the evaluation starts)."""
     regression_lambda: float = fit_ort.Config.lambdas[0]
-    """ORT only: lasso weight of the leaves (one value of fit-ort's grid: the grid would take four times as long)."""
+    """ORT only: lasso weight of the leaves (the first of fit-ort's grid; the whole grid would multiply the fit time)."""
     restarts: int = 1
     """ORT only: local-search restarts per fit (fit-ort's 4 would take the run past its 15-minute budget)."""
     jobs: int = -1

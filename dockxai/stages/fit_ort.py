@@ -232,7 +232,7 @@ def _fit_one(splits: ActionSplits, action: str, depth: int, regression_lambda: f
     seconds = time.perf_counter() - started
     row = {
         "action": action, "depth": depth, "regression_lambda": regression_lambda, "cp": model.cp_,
-        "restarts": config.restarts_at(depth),
+        "restarts": model.n_restarts,
         "winning_restart": model.best_restart_, "n_leaves": model.tree_.n_leaves, "training_objective": model.objective_,
         **split_scores("validation", model, *splits.validation), **split_scores("test", model, *splits.test),
         "fit_seconds": seconds,
