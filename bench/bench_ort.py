@@ -1,12 +1,18 @@
-"""`fit-ort --action f3 --max-depth 10` timed per depth, beside LightGBM's linear tree and our LMT.
+"""ORT accuracy and time on the docking data and the UCI yacht data, beside greedy CART with
+least-squares leaves and LightGBM's linear tree.
 
-Runs the real stage (all depths 1..10, the four lambdas of thesis Table 3.4, --jobs 2) on a copy
-of data/episodes.parquet if it exists, otherwise on a synthetic stand-in of the same shape (500
-episodes, 194k rows, split 80/5/15 by episode), in a temporary data directory. Per depth it prints
-the fit time of all lambdas and the best validation R^2, beside a LightGBM tree with linear leaves
-and our greedy LMT of the same depth (min 20 samples per leaf, 64 bins, one thread each), then how
-the time of one ORT fit grows with the number of rows. Target: the whole stage <= 300 s on 2 cores.
-`--quick`: 30k rows and depths 1..5, a smoke run of the same code.
+Docking data (data/episodes.parquet if `make all` made it, else a synthetic stand-in of the same
+shape), action f3:
+1. the real stage `fit-ort --action f3 --max-depth 10 --jobs 2` timed (target <= 180 s on 2
+   cores), and per depth its chosen tree's test R^2 beside the two peers of that depth, fitted on
+   the same training rows (min 20 rows per leaf, 64 bins, one thread each), with their fit times;
+2. at depths 1..4 and one lambda, the binned search (`exact_depth=0`, the default beyond depth 1),
+   the exact one (`exact_depth=1`, the default at depth 1) and the exact one from the depth-2
+   programme (`exact_depth=2`): training objective at cp = 0 and test R^2 with cp tuned.
+Yacht data (../shared/reference/yacht_hydrodynamics.data, when present): 308 hull forms, the
+residuary resistance from six hull and speed parameters, split 60/20/20 at random (seed 0); at
+depths 1..4 the ORT (lambda chosen on validation, as fit-ort does) beside the same peers.
+`--quick`: 30k synthetic rows and depths 1..4, a smoke run of the same code.
 """
 
 from __future__ import annotations
@@ -17,7 +23,10 @@ import time
 from pathlib import Path
 
 import lightgbm
+import numpy as np
+from sklearn.linear_model import LinearRegression
 from sklearn.metrics import r2_score
+from sklearn.tree import DecisionTreeRegressor
 
 sys.path.insert(0, str(Path(__file__).parent))
 from synthetic import episodes_into  # noqa: E402
@@ -25,81 +34,134 @@ from synthetic import episodes_into  # noqa: E402
 from dockxai.dataset import split_arrays  # noqa: E402
 from dockxai.layout import DataDir  # noqa: E402
 from dockxai.stages import fit_ort  # noqa: E402
-from dockxai.trees import LinearModelTreeRegressor, OptimalTreeRegressor  # noqa: E402
+from dockxai.trees import OptimalTreeRegressor  # noqa: E402
 
 ACTION = "f3"
-RESTARTS = 4
 JOBS = 2
 MIN_SAMPLES_LEAF = 20
 MAX_BINS = 64
-TARGET_SECONDS = 300.0
+TARGET_SECONDS = 180.0
+YACHT = Path(__file__).resolve().parents[2] / "shared" / "reference" / "yacht_hydrodynamics.data"
 
 
-def peer_fit(model, X, y, X_val, y_val) -> tuple[float, float]:
-    """(fit seconds, validation R^2)."""
-    started = time.perf_counter()
-    model.fit(X, y)
-    return time.perf_counter() - started, r2_score(y_val, model.predict(X_val))
+class CartLeastSquares:
+    """Greedy CART (scikit-learn, squared error) with a least-squares linear model in every leaf."""
+
+    def __init__(self, depth: int, min_samples_leaf: int) -> None:
+        self.tree = DecisionTreeRegressor(max_depth=depth, min_samples_leaf=min_samples_leaf, random_state=0)
+
+    def fit(self, X: np.ndarray, y: np.ndarray) -> CartLeastSquares:
+        self.tree.fit(X, y)
+        leaves = self.tree.apply(X)
+        self.models = {leaf: LinearRegression().fit(X[leaves == leaf], y[leaves == leaf]) for leaf in np.unique(leaves)}
+        return self
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        leaves = self.tree.apply(X)
+        prediction = np.empty(len(X))
+        for leaf, model in self.models.items():
+            rows = leaves == leaf
+            if rows.any():
+                prediction[rows] = model.predict(X[rows])
+        return prediction
 
 
-def lightgbm_tree(depth: int) -> lightgbm.LGBMRegressor:
+def lightgbm_tree(depth: int, min_samples_leaf: int) -> lightgbm.LGBMRegressor:
     return lightgbm.LGBMRegressor(linear_tree=True, n_estimators=1, learning_rate=1.0, max_depth=depth,
-                                  num_leaves=2**depth, min_child_samples=MIN_SAMPLES_LEAF, max_bin=MAX_BINS,
+                                  num_leaves=2**depth, min_child_samples=min_samples_leaf, max_bin=MAX_BINS,
                                   n_jobs=1, verbose=-1, random_state=0)
 
 
-def greedy_lmt(depth: int) -> LinearModelTreeRegressor:
-    return LinearModelTreeRegressor(max_depth=depth, max_leaves=2**depth, min_samples_leaf=MIN_SAMPLES_LEAF,
-                                    max_bins=MAX_BINS, n_thresholds=None, random_state=0)
+def timed_test_r2(model, X, y, X_test, y_test) -> tuple[float, float]:
+    """(fit seconds, test R^2)."""
+    started = time.perf_counter()
+    model.fit(X, y)
+    return time.perf_counter() - started, r2_score(y_test, model.predict(X_test))
 
 
-def main() -> None:
-    quick = "--quick" in sys.argv[1:]
-    max_depth = 5 if quick else 10
+def peers_row(depth: int, min_leaf: int, X, y, X_test, y_test) -> str:
+    cart_seconds, cart_r2 = timed_test_r2(CartLeastSquares(depth, min_leaf), X, y, X_test, y_test)
+    gbm_seconds, gbm_r2 = timed_test_r2(lightgbm_tree(depth, min_leaf), X, y, X_test, y_test)
+    return f"{cart_r2:>9.4f} {cart_seconds:>6.2f} | {gbm_r2:>9.4f} {gbm_seconds:>6.2f}"
+
+
+def docking(quick: bool) -> None:
+    max_depth = 4 if quick else 10
     with tempfile.TemporaryDirectory() as temporary:
         data_dir = Path(temporary)
         source = episodes_into(data_dir, 30_000 if quick else 194_000, collected=not quick)
         episodes = DataDir(data_dir).episodes.read()
-        X, Y = split_arrays(episodes, "train", (ACTION,))
-        X_val, Y_val = split_arrays(episodes, "validation", (ACTION,))
-        y, y_val = Y[:, 0], Y_val[:, 0]
-        print(f"data: {source}; train {X.shape[0]} rows, validation {X_val.shape[0]}; action {ACTION}; "
-              f"{RESTARTS} restarts, {len(fit_ort.Config.lambdas)} lambdas, --jobs {JOBS}", flush=True)
+        (X, Y), (X_val, Y_val), (X_test, Y_test) = (split_arrays(episodes, split, (ACTION,))
+                                                   for split in ("train", "validation", "test"))
+        y, y_val, y_test = Y[:, 0], Y_val[:, 0], Y_test[:, 0]
+        config = fit_ort.Config(action=ACTION, max_depth=max_depth, jobs=JOBS)
+        print(f"docking data: {source}; train {len(y)} rows, validation {len(y_val)}, test {len(y_test)}; "
+              f"action {ACTION}; lambdas {list(config.lambdas)}, restarts {config.restarts} (deeper than "
+              f"{fit_ort.READABLE_DEPTH}: {config.deep_restarts}), --jobs {JOBS}", flush=True)
         started = time.perf_counter()
-        config = fit_ort.Config(action=ACTION, max_depth=max_depth, restarts=RESTARTS, jobs=JOBS)
         log = fit_ort.run(config, DataDir(data_dir), quiet=True).logs[ACTION]
         total = time.perf_counter() - started
 
-    print(f"\n{'depth':>5} {'ORT s':>8} {'ORT R2':>8} {'lambda':>7} {'leaves':>6} | {'LightGBM s':>10} {'R2':>7} "
-          f"{'ratio':>6} | {'LMT s':>7} {'R2':>7} {'ratio':>6}")
+    print(f"\n{'depth':>5} {'ORT R2':>8} {'lambda':>7} {'won':>4} {'leaves':>6} {'fit s':>6} | {'CART+LS R2':>9} {'s':>6} | "
+          f"{'LightGBM R2':>9} {'s':>6}   (test R^2; ORT fit s: all lambdas, summed over workers)")
     for depth, rows in log.groupby("depth"):
         best = rows[rows["chosen"]].iloc[0]
-        seconds = rows["fit_seconds"].sum()
-        lightgbm_seconds, lightgbm_r2 = peer_fit(lightgbm_tree(depth), X, y, X_val, y_val)
-        lmt_seconds, lmt_r2 = peer_fit(greedy_lmt(depth), X, y, X_val, y_val)
-        print(f"{depth:>5} {seconds:>8.1f} {best['validation_r2']:>8.4f} {best['regression_lambda']:>7g} "
-              f"{best['n_leaves']:>6} | {lightgbm_seconds:>10.2f} {lightgbm_r2:>7.4f} "
-              f"{seconds / lightgbm_seconds:>6.0f} | {lmt_seconds:>7.2f} {lmt_r2:>7.4f} {seconds / lmt_seconds:>6.1f}",
+        print(f"{depth:>5} {best['test_r2']:>8.4f} {best['regression_lambda']:>7g} "
+              f"{best['winning_restart'] + 1:>2}/{best['restarts']:<1} {best['n_leaves']:>6} "
+              f"{rows['fit_seconds'].sum():>6.1f} | {peers_row(depth, MIN_SAMPLES_LEAF, X, y, X_test, y_test)}",
               flush=True)
-    print("(ORT s: fit seconds of all lambdas of the depth, summed over the two workers; ratio: ORT s / peer s;\n"
-          " LightGBM's linear leaves use only the features split on along the leaf's path)")
-    print(f"\nfit-ort {ACTION}, depths 1..{max_depth} x {len(fit_ort.Config.lambdas)} lambdas: {total:.0f} s wall "
-          f"(target <= {TARGET_SECONDS:.0f} s: {'met' if total <= TARGET_SECONDS else 'NOT met'})", flush=True)
+    print(f"fit-ort {ACTION}, depths 1..{max_depth}: {total:.0f} s wall (target <= {TARGET_SECONDS:.0f} s: "
+          f"{'met' if total <= TARGET_SECONDS else 'NOT met'})", flush=True)
 
-    print("\ngrowth with rows: one ORT fit (lambda 1e-4, cp tuned, "
-          f"{RESTARTS} restarts, n_jobs {JOBS}), seconds [ratio to the smallest]")
-    sizes = [n for n in (50_000, 100_000, 194_000) if n <= X.shape[0] / 0.8 + 1] if not quick else [10_000, 20_000]
-    OptimalTreeRegressor(max_depth=2, n_restarts=1).fit(X[:2000], y[:2000], X_val, y_val)  # load the compiled code
-    for depth in (max_depth // 2, max_depth):
-        timings = []
-        for n_rows in sizes:
-            rows = min(int(0.8 * n_rows), X.shape[0])
-            model = OptimalTreeRegressor(max_depth=depth, regression_lambda=1e-4, n_restarts=RESTARTS,
-                                         min_samples_leaf=MIN_SAMPLES_LEAF, max_bins=MAX_BINS, random_state=0,
-                                         n_jobs=JOBS)
-            timings.append(peer_fit(model, X[:rows], y[:rows], X_val, y_val)[0])
-        cells = "  ".join(f"{n // 1000}k: {t:.1f} [{t / timings[0]:.2f}]" for n, t in zip(sizes, timings))
-        print(f"  depth {depth:>2}: {cells}", flush=True)
+    regression_lambda = config.lambdas[0]
+    print(f"\nbinned / exact / exact from the depth-2 programme (exact_depth 0 / 1 / 2), lambda {regression_lambda:g}, "
+          f"{config.restarts} restarts: training objective at cp = 0, test R^2 with cp tuned, its fit s")
+    for depth in range(1, 5):
+        cells = []
+        for exact_depth in (0, 1, 2):
+            settings = dict(max_depth=depth, min_samples_leaf=MIN_SAMPLES_LEAF, regression_lambda=regression_lambda,
+                            n_restarts=config.restarts, max_bins=MAX_BINS, exact_depth=exact_depth, random_state=0,
+                            n_jobs=JOBS)
+            untuned = OptimalTreeRegressor(cp=0.0, **settings).fit(X, y)
+            started = time.perf_counter()
+            tuned = OptimalTreeRegressor(**settings).fit(X, y, X_val, y_val)
+            cells.append((untuned.objective_, tuned.score(X_test, y_test), time.perf_counter() - started))
+        objective, r2, seconds = (" / ".join(f"{cell[k]:{spec}}" for cell in cells) for k, spec in
+                                  ((0, ".6f"), (1, ".4f"), (2, ".1f")))
+        print(f"  depth {depth}: objective {objective}  test R^2 {r2}  fit {seconds} s", flush=True)
+
+
+def yacht() -> None:
+    if not YACHT.exists():
+        print(f"\nyacht data: {YACHT} not found, skipped")
+        return
+    data = np.loadtxt(YACHT, skiprows=2)
+    X, y = data[:, :-1], data[:, -1]
+    order = np.random.default_rng(0).permutation(len(y))
+    train, validation, test = np.split(order, [int(0.6 * len(y)), int(0.8 * len(y))])
+    min_leaf = 10
+    print(f"\nyacht data: {len(y)} rows, train {len(train)}, validation {len(validation)}, test {len(test)}; "
+          f"min {min_leaf} rows per leaf")
+    print(f"{'depth':>5} {'ORT R2':>8} {'lambda':>7} {'leaves':>6} {'fit s':>6} | {'CART+LS R2':>9} {'s':>6} | "
+          f"{'LightGBM R2':>9} {'s':>6}   (test R^2)")
+    for depth in range(1, 5):
+        fits, seconds = [], 0.0
+        for regression_lambda in fit_ort.Config.lambdas:
+            model = OptimalTreeRegressor(max_depth=depth, min_samples_leaf=min_leaf, regression_lambda=regression_lambda,
+                                         n_restarts=fit_ort.Config.restarts, random_state=0)
+            started = time.perf_counter()
+            model.fit(X[train], y[train], X[validation], y[validation])
+            seconds += time.perf_counter() - started
+            fits.append((model.score(X[validation], y[validation]), regression_lambda, model))
+        _, regression_lambda, model = max(fits, key=lambda fit: fit[0])
+        print(f"{depth:>5} {model.score(X[test], y[test]):>8.4f} {regression_lambda:>7g} {model.tree_.n_leaves:>6} "
+              f"{seconds:>6.1f} | {peers_row(depth, min_leaf, X[train], y[train], X[test], y[test])}", flush=True)
+
+
+def main() -> None:
+    quick = "--quick" in sys.argv[1:]
+    docking(quick)
+    yacht()
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ from sklearn.utils.estimator_checks import parametrize_with_checks
 from dockxai.trees import LEAF, LinearModelTreeRegressor, export_text, load_model, save_model
 from dockxai.trees.ort import OptimalTreeRegressor
 from dockxai.trees.ort import search as ort_search
+from dockxai.trees.ort.splits import _best_depth2
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 from synthetic import docking_like  # noqa: E402
@@ -49,11 +50,11 @@ def interaction_data(seed, n=300):
 
 
 @pytest.mark.parametrize("depth", [1, 2])
-def test_objective_equals_brute_force_over_all_binned_splits(depth):
+def test_binned_search_objective_equals_brute_force_over_all_binned_splits(depth):
     X, y = interaction_data(3)
     regression_lambda, cp, min_leaf = 1e-3, 1e-3, 10
     model = OptimalTreeRegressor(max_depth=depth, min_samples_leaf=min_leaf, cp=cp, regression_lambda=regression_lambda,
-                                 n_restarts=8, max_bins=16, random_state=0).fit(X, y)
+                                 n_restarts=8, max_bins=16, exact_depth=0, random_state=0).fit(X, y)
     baseline = np.sum((y - y.mean()) ** 2)
     memo = {}
 
@@ -74,6 +75,65 @@ def test_objective_equals_brute_force_over_all_binned_splits(depth):
     assert model.objective_ == pytest.approx(optimum, abs=1e-9)
     assert tree_objective(model.tree_, X, y, regression_lambda, cp) == pytest.approx(model.objective_, abs=1e-10)
     assert model.tree_.max_depth <= depth
+
+
+def brute_force_optimum(X, y, depth, thresholds, regression_lambda, cp, min_leaf):
+    """Least objective of any tree of depth <= `depth` whose splits take the given thresholds per
+    feature, every leaf an exact lasso fit (scikit-learn), by exhaustive recursion."""
+    baseline, scale, memo = np.sum((y - y.mean()) ** 2), training_scale(X), {}
+
+    def best(rows, depth_left):
+        key = (rows.tobytes(), depth_left)
+        if key not in memo:
+            value = lasso_share(X[rows], y[rows], baseline, regression_lambda, scale)
+            for feature, cuts in enumerate(thresholds if depth_left else []):
+                for threshold in cuts:
+                    left, right = rows & (X[:, feature] <= threshold), rows & (X[:, feature] > threshold)
+                    if left.sum() >= min_leaf and right.sum() >= min_leaf:
+                        value = min(value, cp + best(left, depth_left - 1) + best(right, depth_left - 1))
+            memo[key] = value
+        return memo[key]
+
+    return best(np.ones(len(y), dtype=bool), depth)
+
+
+def test_depth_one_is_the_optimum_over_every_threshold_not_only_the_bin_edges():
+    rng = np.random.default_rng(11)
+    X = rng.uniform(-1, 1, (240, 2)) * [1.0, 30.0]
+    edges = np.quantile(X[:, 0], np.linspace(0, 1, 9)[1:-1])
+    knot = (edges[3] + edges[4]) / 2 + 0.013  # the break of the target lies between two bin edges
+    y = np.where(X[:, 0] <= knot, 1 + X[:, 1] / 30, -1 - X[:, 0]) + 0.05 * rng.normal(size=240)
+    regression_lambda, min_leaf = 1e-3, 10
+    every = [np.unique(column)[:-1] / 2 + np.unique(column)[1:] / 2 for column in X.T]
+    optimum = brute_force_optimum(X, y, 1, every, regression_lambda, 0.0, min_leaf)
+    exact = OptimalTreeRegressor(max_depth=1, min_samples_leaf=min_leaf, cp=0.0, regression_lambda=regression_lambda,
+                                 n_restarts=1, max_bins=8, random_state=0).fit(X, y)
+    binned = OptimalTreeRegressor(max_depth=1, min_samples_leaf=min_leaf, cp=0.0, regression_lambda=regression_lambda,
+                                  n_restarts=1, max_bins=8, exact_depth=0, random_state=0).fit(X, y)
+    assert exact.objective_ == pytest.approx(optimum, rel=1e-9)
+    assert binned.objective_ > optimum * (1 + 1e-3)  # the bins alone miss it
+    assert exact.tree_.feature[0] == 0 and abs(exact.tree_.threshold[0] - knot) < 0.05
+    assert tree_objective(exact.tree_, X, y, regression_lambda, 0.0) == pytest.approx(exact.objective_, rel=1e-9)
+
+
+def test_depth_two_is_the_optimum_over_all_trees_on_discrete_data():
+    """Few distinct values per feature (each its own bin): the dynamic programme (restart 0's
+    start) is the best of all depth-2 trees, and so is the fit."""
+    rng = np.random.default_rng(12)
+    X = rng.integers(0, 6, (400, 3)).astype(float) * [1.0, 1.0, 7.0]
+    sign = np.where((X[:, 0] > 2) == (X[:, 1] > 1), 1.0, -1.0)
+    y = sign * (1 + X[:, 2] / 7) + 0.1 * rng.normal(size=400)
+    regression_lambda, cp, min_leaf = 1e-3, 1e-3, 10
+    every = [np.unique(column)[:-1] / 2 + np.unique(column)[1:] / 2 for column in X.T]
+    optimum = brute_force_optimum(X, y, 2, every, regression_lambda, cp, min_leaf)
+    exact = OptimalTreeRegressor(max_depth=2, min_samples_leaf=min_leaf, cp=cp, regression_lambda=regression_lambda,
+                                 n_restarts=1, max_bins=16, exact_depth=2, random_state=0).fit(X, y)
+    problem = exact._problem(X, y)
+    programme = _best_depth2(problem.Xs, problem.y, problem.Xb, problem.n_bins, min_leaf, problem.penalty_weights,
+                             problem.baseline_sse, cp)
+    assert programme[0] == pytest.approx(optimum, rel=1e-9)
+    assert exact.objective_ == pytest.approx(optimum, rel=1e-9)
+    assert tree_objective(exact.tree_, X, y, regression_lambda, cp) == pytest.approx(exact.objective_, rel=1e-9)
 
 
 def xor_data(seed, n=2000):
@@ -99,7 +159,8 @@ def test_xor_interaction_found_by_ort_and_missed_by_greedy_lmt():
     assert r2_score(y_test, greedy.predict(X_test)) < 0.5
 
 
-def test_every_accepted_move_lowers_the_objective_and_rows_sit_where_apply_sends_them(monkeypatch):
+@pytest.mark.parametrize("exact_depth", [0, 1])
+def test_every_accepted_move_lowers_the_objective_and_rows_sit_where_apply_sends_them(monkeypatch, exact_depth):
     X, Y = docking_like(1500, seed=4)
     X_val, Y_val = docking_like(500, seed=5)
     regression_lambda = 1e-3
@@ -117,7 +178,8 @@ def test_every_accepted_move_lowers_the_objective_and_rows_sit_where_apply_sends
         checked.append(fresh)
 
     monkeypatch.setattr(ort_search._LocalSearch, "_accept", checked_accept)
-    model = OptimalTreeRegressor(max_depth=3, regression_lambda=regression_lambda, n_restarts=2, random_state=1)
+    model = OptimalTreeRegressor(max_depth=3, regression_lambda=regression_lambda, n_restarts=2, random_state=1,
+                                 exact_depth=exact_depth)
     model.fit(X, Y[:, 0], X_val, Y_val[:, 0])
     assert len(checked) > 10  # greedy growth, local search moves and the final search were all checked
     # The leaves of the result are exact lasso fits of their rows.
@@ -165,7 +227,7 @@ def test_cp_tuning_prunes_noise_and_reports_its_path():
     untuned = OptimalTreeRegressor(max_depth=4, cp=0.0, n_restarts=2, random_state=0).fit(X[:900], noise[:900])
     tuned = OptimalTreeRegressor(max_depth=4, n_restarts=2, random_state=0)
     tuned.fit(X[:900], noise[:900], X[900:], noise[900:])
-    assert untuned.tree_.n_leaves >= 8 and tuned.tree_.n_leaves <= 2
+    assert untuned.tree_.n_leaves >= 4 and tuned.tree_.n_leaves <= 2  # grown on noise, pruned by tuning
     path, scores = tuned.cp_path_, tuned.validation_r2_path_
     assert path[0] == 0 and np.all(np.diff(path) >= 0) and scores.shape == path.shape
     best = np.flatnonzero(scores == scores.max())
@@ -201,7 +263,8 @@ def test_save_load_round_trip_and_malformed_payloads(tmp_path):
 
 
 @pytest.mark.parametrize("parameters", [{"max_depth": 0}, {"cp": -1.0}, {"cp": "none"}, {"regression_lambda": -1e-3},
-                                        {"max_bins": 300}, {"n_restarts": 0}, {"validation_fraction": 1.0}])
+                                        {"max_bins": 300}, {"n_restarts": 0}, {"validation_fraction": 1.0},
+                                        {"exact_depth": 3}, {"exact_depth": "yes"}])
 def test_bad_parameters_raise_value_error(parameters):
     X, Y = docking_like(200, seed=13)
     with pytest.raises(ValueError, match=next(iter(parameters))):

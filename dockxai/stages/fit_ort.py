@@ -44,6 +44,10 @@ DEPTH_LIMIT = 20
 READABLE_DEPTH = 4
 """Deepest tree fitted with `restarts`; deeper ones get `deep_restarts`."""
 
+EXACT_DEPTH = "auto"
+"""`OptimalTreeRegressor(exact_depth=...)` of every fit: depth 1 over every threshold, deeper trees
+binned (exact splits did not raise the test R^2 of deeper trees on the docking data; bench_ort.py)."""
+
 
 @dataclass(frozen=True)
 class Config:
@@ -66,7 +70,7 @@ class Config:
     min_samples_leaf: int = 20
     """Fewest training samples in a leaf."""
     max_bins: int = 64
-    """Candidate thresholds per state."""
+    """Quantile bins per state: the thresholds of the screened moves, and the screen of the exact splits."""
     seed: int = 0
     """Seed of the local search."""
     episodes_table: str = "episodes"
@@ -101,7 +105,7 @@ class Config:
         """What the provenance of every file records (the action is added per file)."""
         settings = {"max_depth": self.max_depth, "lambdas": list(self.lambdas), "restarts": self.restarts,
                     "deep_restarts": self.deep_restarts, "min_samples_leaf": self.min_samples_leaf,
-                    "max_bins": self.max_bins}
+                    "max_bins": self.max_bins, "exact_depth": EXACT_DEPTH}
         return settings if self.episodes_table == "episodes" else {**settings, "episodes_table": self.episodes_table}
 
 
@@ -225,6 +229,7 @@ def _fit_one(splits: ActionSplits, action: str, depth: int, regression_lambda: f
         regression_lambda=regression_lambda,
         n_restarts=config.restarts_at(depth),
         max_bins=config.max_bins,
+        exact_depth=EXACT_DEPTH,
         random_state=config.seed,
     )
     started = time.perf_counter()

@@ -18,14 +18,20 @@ refit of every leaf it touches lowers the objective. Passes repeat until no node
 node is tried again only once its rows or a leaf below it have changed (else its answer would be
 the same).
 
-Speed comes from binning: thresholds are quantile bin edges, and the Gram statistics of every
-bin (see `dockxai.trees.lasso`) give, by cumulative sums, the statistics of both children of every
-threshold at once. Splits of a leaf, and of a node whose children are leaves, are screened by a
-lower bound of each child's lasso objective (from lasso duality, tight for small lambda); only
-the candidates whose bound beats the best lasso value found so far get a lasso fit, so the best
-split is exact. Splits of a node with deeper subtrees are screened with the subtrees' leaf
-models held fixed (an upper bound of the refit objective), and the best candidate is refit
-exactly, routing anew only the rows that change sides and refitting only the leaves they change.
+A split is a cut of a feature's ranks (the index of a value among the distinct training values),
+so any threshold midway between two training values can be represented; the fitted tree holds
+those midpoints in raw units. Speed comes from binning: the Gram statistics of every quantile bin
+(see `dockxai.trees.lasso`) give, by cumulative sums, the statistics of both children of every bin
+edge at once. Splits of a leaf, and of a node whose children are leaves, are exact over every
+threshold (`splits`): a lower bound of each child's lasso objective (from lasso duality, tight for
+small lambda) screens the bin edges and the insides of the bins, and only the candidates whose
+bound beats the best lasso value found so far get a lasso fit or, inside a bin, a scan of its
+distinct values. Splits of a node with deeper subtrees are screened at the bin edges with the
+subtrees' leaf models held fixed (an upper bound of the refit objective), and the best candidate
+is refit exactly, routing anew only the rows that change sides and refitting only the leaves
+they change. With `exact_depth=2`, restart 0 starts from the optimal depth-2 tree over the bin
+edges, found by dynamic programming over the root's edges with the best split of each child
+inside.
 
 With `cp="auto"` the complexity parameter is tuned as in the thesis: each restart searches with
 cp = 0, its tree is cost-complexity pruned, every tree of every pruning sequence is scored on the
@@ -33,8 +39,8 @@ validation data, and the best tree is searched again from where it stands with t
 pruning interval.
 
 The package reads top down: `estimator` (the public `OptimalTreeRegressor` and its restarts),
-`search` (one tree under local search), `pruning` (the cp tuning) and `kernels` (binning and the
-compiled statistics).
+`search` (one tree under local search), `splits` (the exact split of a node and the depth-2
+programme), `pruning` (the cp tuning) and `kernels` (binning and the compiled statistics).
 """
 
 from dockxai.trees.ort.estimator import OptimalTreeRegressor

@@ -19,6 +19,7 @@ from dockxai.trees.export import payload_count, payload_estimator, payload_heade
 from dockxai.trees.ort.kernels import bin_features, quantile_bin_edges
 from dockxai.trees.ort.pruning import _pruning_path, _PruningPath
 from dockxai.trees.ort.search import _LocalSearch, _Problem, _Structure
+from dockxai.trees.ort.splits import bin_cuts, rank_features, rank_thresholds
 from dockxai.trees.structure import TreeArrays
 
 _PAYLOAD_KEYS = ("params", "n_features_in", "feature_names_in", "n_outputs", "output_names", "cp", "objective", "tree")
@@ -41,11 +42,21 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
         Weight in the objective of the L1 norm of each leaf's coefficients, taken on the features
         scaled to unit training variance (so that it does not depend on their units).
     n_restarts : int, default=10
-        Restarts of the local search. Restart 0 starts from the plain greedy tree, the others
+        Restarts of the local search. Restart 0 starts from the plain greedy tree (see
+        `exact_depth`), the others
         from greedy trees that choose each split among k random features (k drawn from 1..p-1
         per restart). The best tree is then searched once more at `cp_`.
     max_bins : int, default=64
-        Thresholds per feature (quantile bin edges), at most 255.
+        Quantile bins per feature, at most 255: the thresholds of the screened moves (a new split
+        of a node above deeper subtrees), and the screen of the exact leaf splits.
+    exact_depth : {"auto", 0, 1, 2}, default="auto"
+        How much of the search is exact. 1: a leaf (or a node above two leaves) is split at the
+        best of every threshold midway between distinct training values, not only at the bin
+        edges (0). 2: also, restart 0 starts from the optimal tree of depth 2 over the bin edges
+        (dynamic programming; exact when no feature has more distinct values than bins), grown
+        greedily below, instead of the plain greedy tree. "auto": 1 when max_depth is 1 (the
+        fit is then the optimum over every split), else 0 (on the docking data, exact splits of
+        deeper trees gained no test accuracy and cost time; bench/bench_ort.py).
     validation_fraction : float, default=0.2
         Share of the rows held out to tune cp when cp="auto" and no validation data is passed.
     random_state : int, RandomState or None, default=None
@@ -85,6 +96,7 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
         "regression_lambda": [Interval(Real, 0, None, closed="left")],
         "n_restarts": [Interval(Integral, 1, None, closed="left")],
         "max_bins": [Interval(Integral, 2, 255, closed="both")],
+        "exact_depth": [StrOptions({"auto"}), Interval(Integral, 0, 2, closed="both")],
         "validation_fraction": [Interval(Real, 0, 1, closed="neither")],
         "random_state": ["random_state"],
         "n_jobs": [Integral, None],
@@ -99,6 +111,7 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
         regression_lambda: float = 1e-4,
         n_restarts: int = 10,
         max_bins: int = 64,
+        exact_depth: int | str = "auto",
         validation_fraction: float = 0.2,
         random_state: int | np.random.RandomState | None = None,
         n_jobs: int | None = None,
@@ -109,6 +122,7 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
         self.regression_lambda = regression_lambda
         self.n_restarts = n_restarts
         self.max_bins = max_bins
+        self.exact_depth = exact_depth
         self.validation_fraction = validation_fraction
         self.random_state = random_state
         self.n_jobs = n_jobs
@@ -131,9 +145,10 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
         seeds = rng.randint(np.iinfo(np.int32).max, size=self.n_restarts + 1)
         p = X.shape[1]
         start_features = [p, *rng.randint(1, max(p, 2), size=self.n_restarts - 1)]
+        depth2 = self._exact_depth() == 2 and self.max_depth >= 2
         results = Parallel(n_jobs=self.n_jobs)(
-            delayed(_restart)(problem, search_cp, int(seed), features, validation)
-            for seed, features in zip(seeds[:-1], start_features)
+            delayed(_restart)(problem, search_cp, int(seed), features, validation, depth2 and restart == 0)
+            for restart, (seed, features) in enumerate(zip(seeds[:-1], start_features))
         )
         self.restart_objectives_ = np.array([result.objective for result in results])
         if validation is None:
@@ -147,6 +162,11 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
         self.objective_ = final.objective
         self.tree_ = final.tree_arrays()
         return self
+
+    def _exact_depth(self) -> int:
+        if self.exact_depth == "auto":
+            return 1 if self.max_depth == 1 else 0
+        return int(self.exact_depth)
 
     def _validation_split(self, X: np.ndarray, y: np.ndarray, X_val: Any, y_val: Any,
                           rng: np.random.RandomState) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -166,6 +186,7 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
     def _problem(self, X: np.ndarray, y: np.ndarray) -> _Problem:
         """Bins and standardized copies of the training data; sets bin_edges_ and baseline_sse_."""
         self.bin_edges_ = quantile_bin_edges(X, self.max_bins)
+        thresholds = rank_thresholds(X)
         self.baseline_sse_ = float(np.sum((y - y.mean()) ** 2))
         mean, scale = X.mean(axis=0), X.std(axis=0)
         scale[scale == 0] = 1.0
@@ -173,12 +194,16 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
             Xs=np.ascontiguousarray((X - mean) / scale),
             y=np.ascontiguousarray(y),
             Xb=bin_features(X, self.bin_edges_),
+            Xr=rank_features(X, thresholds),
             n_bins=np.array([cuts.size + 1 for cuts in self.bin_edges_], dtype=np.int64),
+            cuts=bin_cuts(self.bin_edges_, thresholds),
             penalty_weights=np.full(X.shape[1], float(self.regression_lambda)),
             baseline_sse=self.baseline_sse_ if self.baseline_sse_ > 0 else 1.0,
             max_depth=self.max_depth,
             min_leaf=self.min_samples_leaf,
+            exact_splits=self._exact_depth() >= 1,
             edges=self.bin_edges_,
+            thresholds=thresholds,
             mean=mean,
             scale=scale,
         )
@@ -231,7 +256,7 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
     @classmethod
     def from_payload(cls, payload: dict[str, Any]) -> OptimalTreeRegressor:
         """A fitted estimator from `to_payload` output; ValueError if the payload is malformed."""
-        model = payload_estimator(cls, payload, _PAYLOAD_KEYS)
+        model = payload_estimator(cls, payload, _PAYLOAD_KEYS, added_params=("exact_depth",))
         model._validate_params()
         n_features = payload_count(payload, "n_features_in")
         if payload_count(payload, "n_outputs") != 1:
@@ -266,9 +291,10 @@ class _RestartResult:
 
 
 def _restart(problem: _Problem, cp: float, seed: int, features_per_split: int,
-             validation: tuple[np.ndarray, np.ndarray, np.ndarray] | None) -> _RestartResult:
-    """Grow a randomized greedy tree, run the local search on it, prune it if validating."""
-    search = _LocalSearch(problem, cp, seed)
+             validation: tuple[np.ndarray, np.ndarray, np.ndarray] | None, from_depth2: bool) -> _RestartResult:
+    """Grow a randomized greedy tree (below the optimal depth-2 tree if `from_depth2`), run the
+    local search on it, prune it if validating."""
+    search = _LocalSearch.from_depth2(problem, cp, seed) if from_depth2 else _LocalSearch(problem, cp, seed)
     search.grow_greedy(features_per_split)
     search.run()
     path = None if validation is None else _pruning_path(search, validation)

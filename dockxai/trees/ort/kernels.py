@@ -162,10 +162,10 @@ def _best_split(histogram, features, n_bins, min_leaf, penalty_weights, baseline
 
 
 @njit(cache=True)
-def _descend(node, row, children_left, children_right, feature, threshold_bin, Xb):
-    """The leaf a row reaches from `node`."""
+def _descend(node, row, children_left, children_right, feature, cut, Xr):
+    """The leaf a row reaches from `node`: left where its rank is at most the node's cut."""
     while children_left[node] != LEAF:
-        if Xb[row, feature[node]] <= threshold_bin[node]:
+        if Xr[row, feature[node]] <= cut[node]:
             node = children_left[node]
         else:
             node = children_right[node]
@@ -182,12 +182,12 @@ def _leaf_loss(node, row, intercept, coef, Xs, y):
 
 
 @njit(cache=True)
-def _fixed_leaf_losses(node, children_left, children_right, feature, threshold_bin, intercept, coef,
-                       slot, n_lower, n_upper, Xs, y, Xb, row_leaf, lower_end, n_bins, min_leaf):
+def _fixed_leaf_losses(node, children_left, children_right, feature, cut, intercept, coef,
+                       slot, n_lower, n_upper, Xs, y, Xb, Xr, row_leaf, lower_end, n_bins, min_leaf):
     """SSE of every new split of an internal node that keeps its subtrees and their leaf models.
 
-    Xs, y, Xb, row_leaf (the leaf of each) are the node's rows, those before `lower_end` in its
-    lower subtree. Rows with bin <= b take the lower subtree, the others the upper one. Returns
+    Xs, y, Xb, Xr (bins and ranks), row_leaf (the leaf of each) are the node's rows, those before
+    `lower_end` in its lower subtree. Rows with bin <= b take the lower subtree, the others the upper one. Returns
     (sse (p, n_bins_max), inf where a leaf of either subtree would keep fewer than `min_leaf`
     rows; SSE of all rows through the lower subtree; SSE of all rows through the upper subtree).
     `slot` numbers the leaves of each subtree from 0.
@@ -201,9 +201,9 @@ def _fixed_leaf_losses(node, children_left, children_right, feature, threshold_b
     for row in range(Xs.shape[0]):
         if row < lower_end:
             lower_leaf = row_leaf[row]
-            upper_leaf = _descend(children_right[node], row, children_left, children_right, feature, threshold_bin, Xb)
+            upper_leaf = _descend(children_right[node], row, children_left, children_right, feature, cut, Xr)
         else:
-            lower_leaf = _descend(children_left[node], row, children_left, children_right, feature, threshold_bin, Xb)
+            lower_leaf = _descend(children_left[node], row, children_left, children_right, feature, cut, Xr)
             upper_leaf = row_leaf[row]
         lower_loss = _leaf_loss(lower_leaf, row, intercept, coef, Xs, y)
         upper_loss = _leaf_loss(upper_leaf, row, intercept, coef, Xs, y)
@@ -235,25 +235,25 @@ def _fixed_leaf_losses(node, children_left, children_right, feature, threshold_b
 
 
 @njit(cache=True)
-def _route(root, children_left, children_right, feature, threshold_bin, slot, Xb, leaf_of_row):
-    """leaf_of_row[i] = slot of the leaf that row i reaches from `root`."""
-    for row in range(Xb.shape[0]):
-        leaf_of_row[row] = slot[_descend(root, row, children_left, children_right, feature, threshold_bin, Xb)]
+def _route(root, children_left, children_right, feature, cut, slot, Xr, leaf_of_row):
+    """leaf_of_row[i] = slot of the leaf that row i (ranks Xr[i]) reaches from `root`."""
+    for row in range(Xr.shape[0]):
+        leaf_of_row[row] = slot[_descend(root, row, children_left, children_right, feature, cut, Xr)]
 
 
 @njit(cache=True)
-def _reroute(node, new_feature, new_bin, children_left, children_right, feature, threshold_bin, slot, n_slots,
-             Xb, row_leaf, lower_end, leaf_of_row):
-    """leaf_of_row[i] = slot of row i's leaf if internal `node` split on (new_feature, new_bin),
+def _reroute(node, new_feature, new_cut, children_left, children_right, feature, cut, slot, n_slots,
+             Xr, row_leaf, lower_end, leaf_of_row):
+    """leaf_of_row[i] = slot of row i's leaf if internal `node` split on (new_feature, new_cut),
     its subtrees unchanged; returns which slots that changes. Arguments are as for
     `_fixed_leaf_losses`: only the rows that switch sides are routed anew."""
     changed = np.zeros(n_slots, dtype=np.bool_)
-    for row in range(Xb.shape[0]):
-        lower = Xb[row, new_feature] <= new_bin
+    for row in range(Xr.shape[0]):
+        lower = Xr[row, new_feature] <= new_cut
         leaf = row_leaf[row]
         if lower != (row < lower_end):
             start = children_left[node] if lower else children_right[node]
-            leaf = _descend(start, row, children_left, children_right, feature, threshold_bin, Xb)
+            leaf = _descend(start, row, children_left, children_right, feature, cut, Xr)
             changed[slot[leaf]] = True
             changed[slot[row_leaf[row]]] = True
         leaf_of_row[row] = slot[leaf]
@@ -298,8 +298,8 @@ def _fit_leaves(packed, refit, warm_coef, penalty_weights, baseline_sse, min_lea
 
 
 @njit(cache=True)
-def _group_rows(leaf_of_row, n_slots, Xs, y, Xb, rows):
-    """Stable counting sort of the rows (Xs, y, Xb and rows, in place) by leaf slot; returns
+def _group_rows(leaf_of_row, n_slots, Xs, y, Xb, Xr, rows):
+    """Stable counting sort of the rows (Xs, y, Xb, Xr and rows, in place) by leaf slot; returns
     the number of rows of each slot."""
     counts = np.zeros(n_slots, dtype=np.int64)
     for leaf in leaf_of_row:
@@ -311,12 +311,13 @@ def _group_rows(leaf_of_row, n_slots, Xs, y, Xb, rows):
     for row in range(leaf_of_row.size):
         destination[row] = position[leaf_of_row[row]]
         position[leaf_of_row[row]] += 1
-    Xs_old, y_old, Xb_old, rows_old = Xs.copy(), y.copy(), Xb.copy(), rows.copy()
+    Xs_old, y_old, Xb_old, Xr_old, rows_old = Xs.copy(), y.copy(), Xb.copy(), Xr.copy(), rows.copy()
     for row in range(leaf_of_row.size):
         to = destination[row]
         Xs[to] = Xs_old[row]
         y[to] = y_old[row]
         Xb[to] = Xb_old[row]
+        Xr[to] = Xr_old[row]
         rows[to] = rows_old[row]
     return counts
 
@@ -386,7 +387,7 @@ def _mark_with_ancestors(nodes, parent, dirty):
 
 
 @njit(cache=True)
-def _path_sse(root, children_left, children_right, feature, threshold_bin, intercept, coef, Xs, y, Xb, sse):
+def _path_sse(root, children_left, children_right, feature, cut, intercept, coef, Xs, y, Xr, sse):
     """Add to sse[node], for every node on each row's path, the row's squared error under that
     node's model (internal nodes hold the model they would have as a leaf)."""
     for row in range(Xs.shape[0]):
@@ -395,7 +396,7 @@ def _path_sse(root, children_left, children_right, feature, threshold_bin, inter
             sse[node] += _leaf_loss(node, row, intercept, coef, Xs, y)
             if children_left[node] == LEAF:
                 break
-            if Xb[row, feature[node]] <= threshold_bin[node]:
+            if Xr[row, feature[node]] <= cut[node]:
                 node = children_left[node]
             else:
                 node = children_right[node]

@@ -36,7 +36,7 @@ def _pruning_path(search: _LocalSearch, validation: tuple[np.ndarray, np.ndarray
     # Every node's model as a leaf: Gram statistics of the leaves (one pass), summed upwards.
     leaves = search.leaves(search.root)
     slot = search.slots(leaves)
-    _route(search.root, search.left, search.right, search.feature, search.threshold_bin, slot, search.Xb,
+    _route(search.root, search.left, search.right, search.feature, search.cut, slot, search.Xr,
            search.leaf_of_row)
     packed = _slot_grams(search.Xs, search.y, search.leaf_of_row, np.ones(leaves.size, dtype=bool))
     gram = np.zeros((n_nodes, p + 2, p + 2))
@@ -53,9 +53,9 @@ def _pruning_path(search: _LocalSearch, validation: tuple[np.ndarray, np.ndarray
             coef[index] = coef[left[index]]
             intercept[index], as_leaf[index], _ = _fit_leaf(gram[index], problem.penalty_weights,
                                                             problem.baseline_sse, coef[index])
-    Xs_val, y_val, Xb_val = validation
+    Xs_val, y_val, Xr_val = validation
     node_validation = np.zeros(n_nodes)
-    _path_sse(0, left, right, structure.feature, structure.threshold_bin, intercept, coef, Xs_val, y_val, Xb_val,
+    _path_sse(0, left, right, structure.feature, structure.cut, intercept, coef, Xs_val, y_val, Xr_val,
               node_validation)
     # Subtree sums, then repeatedly collapse the node that costs least objective per split removed.
     parent = np.full(n_nodes, NO_PARENT)

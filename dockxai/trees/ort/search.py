@@ -21,8 +21,8 @@ from dockxai.trees.ort.kernels import (
     _slot_grams,
     _subtree_leaves,
     _subtree_nodes,
-    bin_features,
 )
+from dockxai.trees.ort.splits import _best_depth2, _best_exact_split, rank_features
 from dockxai.trees.structure import LEAF, TreeArrays
 
 MIN_IMPROVEMENT = 1e-10
@@ -36,38 +36,44 @@ class _Problem:
     Xs: np.ndarray  # (n, p) standardized features
     y: np.ndarray  # (n,)
     Xb: np.ndarray  # (n, p) uint8 bins
+    Xr: np.ndarray  # (n, p) int32 ranks: a row goes left at cut c when its rank is at most c
     n_bins: np.ndarray  # (p,) bins per feature
+    cuts: np.ndarray  # (p, max edges) the cut of each bin edge
     penalty_weights: np.ndarray  # (p,) L1 weight of each standardized coefficient: regression_lambda
     baseline_sse: float
     max_depth: int
     min_leaf: int
+    exact_splits: bool  # leaf splits over every threshold (else over the bin edges only)
     edges: list[np.ndarray]  # per feature, the raw threshold of each bin boundary
+    thresholds: list[np.ndarray]  # per feature, the raw threshold of each cut
     mean: np.ndarray  # (p,) raw = Xs * scale + mean
     scale: np.ndarray  # (p,)
 
     def prepare(self, X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(standardized X, y, bins) of other rows, e.g. validation data."""
-        return np.ascontiguousarray((X - self.mean) / self.scale), np.ascontiguousarray(y), bin_features(X, self.edges)
+        """(standardized X, y, ranks) of other rows, e.g. validation data."""
+        return (np.ascontiguousarray((X - self.mean) / self.scale), np.ascontiguousarray(y),
+                rank_features(X, self.thresholds))
 
 
 @dataclass(frozen=True)
 class _Structure:
-    """Splits of a tree without leaf models, nodes numbered breadth first from the root 0."""
+    """Splits of a tree without leaf models, nodes numbered breadth first from the root 0; a row
+    goes left where its rank of `feature` is at most `cut`."""
 
     children_left: np.ndarray
     children_right: np.ndarray
     feature: np.ndarray
-    threshold_bin: np.ndarray
+    cut: np.ndarray
 
     def pruned(self, nodes: np.ndarray) -> _Structure:
         """The same tree with each of `nodes` turned into a leaf, renumbered."""
         left, right = self.children_left.copy(), self.children_right.copy()
         left[nodes], right[nodes] = LEAF, LEAF
-        return _Structure.renumbered(_subtree_nodes(0, left, right), left, right, self.feature, self.threshold_bin)
+        return _Structure.renumbered(_subtree_nodes(0, left, right), left, right, self.feature, self.cut)
 
     @staticmethod
     def renumbered(order: np.ndarray, left: np.ndarray, right: np.ndarray, feature: np.ndarray,
-                   threshold_bin: np.ndarray) -> _Structure:
+                   cut: np.ndarray) -> _Structure:
         """The nodes `order` (breadth first from the root) of pointer arrays, renumbered 0.."""
         index = np.full(left.size, -1, dtype=np.int64)
         index[order] = np.arange(order.size)
@@ -76,7 +82,7 @@ class _Structure:
             children_left=np.where(internal, index[left[order]], LEAF),
             children_right=np.where(internal, index[right[order]], LEAF),
             feature=np.where(internal, feature[order], LEAF),
-            threshold_bin=np.where(internal, threshold_bin[order], LEAF),
+            cut=np.where(internal, cut[order], LEAF),
         )
 
 
@@ -106,7 +112,7 @@ class _LocalSearch:
         self.problem = problem
         self.cp = cp
         self.rng = np.random.default_rng(random_state)
-        self.Xs, self.y, self.Xb = problem.Xs.copy(), problem.y.copy(), problem.Xb.copy()
+        self.Xs, self.y, self.Xb, self.Xr = problem.Xs.copy(), problem.y.copy(), problem.Xb.copy(), problem.Xr.copy()
         n, p = self.Xs.shape
         self.rows = np.arange(n, dtype=np.int64)  # training row of each position
         self.row_leaf = np.empty(n, dtype=np.int64)  # leaf holding each row
@@ -122,7 +128,7 @@ class _LocalSearch:
 
     def _allocate(self, capacity: int, p: int) -> None:
         fields = {
-            **dict.fromkeys(("left", "right", "feature", "threshold_bin"), (np.int64, LEAF)),
+            **dict.fromkeys(("left", "right", "feature", "cut"), (np.int64, LEAF)),
             "parent": (np.int64, NO_PARENT),
             **dict.fromkeys(("depth", "start", "end"), (np.int64, 0)),
             **dict.fromkeys(("intercept", "objective_share", "penalty"), (np.float64, 0.0)),
@@ -144,7 +150,7 @@ class _LocalSearch:
             self._allocate(2 * self.size, self.coef.shape[1])
         node = self.size
         self.size += 1
-        self.left[node] = self.right[node] = self.feature[node] = self.threshold_bin[node] = LEAF
+        self.left[node] = self.right[node] = self.feature[node] = self.cut[node] = LEAF
         self.parent[node], self.depth[node] = parent, depth
         self.coef[node] = warm_coef
         self.fingerprint[node] = np.iinfo(np.int64).min  # matches no set of rows
@@ -176,19 +182,19 @@ class _LocalSearch:
         """Lasso models for the leaves of the subtree at `root` given the rows [start, end)."""
         leaves = self.leaves(root)
         every = np.ones(leaves.size, dtype=bool)
-        _route(root, self.left, self.right, self.feature, self.threshold_bin, self.slots(leaves), self.Xb[start:end],
+        _route(root, self.left, self.right, self.feature, self.cut, self.slots(leaves), self.Xr[start:end],
                self.leaf_of_row[start:end])
         packed = _slot_grams(self.Xs[start:end], self.y[start:end], self.leaf_of_row[start:end], every)
         return self._fit(root, start, end, leaves, packed, every)
 
-    def _refit_split(self, node: int, feature: int, threshold_bin: int) -> _Refit:
-        """Lasso models for the leaves of internal `node` split on (feature, bin) instead, its
+    def _refit_split(self, node: int, feature: int, cut: int) -> _Refit:
+        """Lasso models for the leaves of internal `node` split on (feature, cut) instead, its
         subtrees kept; leaves whose rows stay the same keep their models."""
         leaves = self.leaves(node)
         slot = self.slots(leaves)
         start, end = self.start[node], self.end[node]
-        changed = _reroute(node, feature, threshold_bin, self.left, self.right, self.feature, self.threshold_bin, slot,
-                           leaves.size, self.Xb[start:end], self.row_leaf[start:end], self.end[self.left[node]] - start,
+        changed = _reroute(node, feature, cut, self.left, self.right, self.feature, self.cut, slot,
+                           leaves.size, self.Xr[start:end], self.row_leaf[start:end], self.end[self.left[node]] - start,
                            self.leaf_of_row[start:end])
         packed = _slot_grams(self.Xs[start:end], self.y[start:end], self.leaf_of_row[start:end], changed)
         return self._fit(node, start, end, leaves, packed, changed)
@@ -217,7 +223,7 @@ class _LocalSearch:
         changed = leaves[np.any(fingerprint != self.fingerprint[leaves], axis=1)]
         self.fingerprint[leaves] = fingerprint
         counts = _group_rows(self.leaf_of_row[start:end], len(refit.leaves), self.Xs[start:end], self.y[start:end],
-                             self.Xb[start:end], self.rows[start:end])
+                             self.Xb[start:end], self.Xr[start:end], self.rows[start:end])
         bounds = start + np.concatenate([[0], np.cumsum(counts)])
         self.row_leaf[start:end] = np.repeat(leaves, counts)
         _set_ranges(refit.root, self.left, self.right, leaves, bounds, self.start, self.end)
@@ -225,25 +231,25 @@ class _LocalSearch:
         self.objective_share[leaves], self.penalty[leaves] = refit.objective_share, refit.penalty
         return changed
 
-    def _try_split(self, node: int, feature: int, threshold_bin: int) -> bool:
-        """Give `node` the split (feature, bin), keeping its subtrees (a leaf gets two new leaves)."""
+    def _try_split(self, node: int, feature: int, cut: int) -> bool:
+        """Give `node` the split (feature, cut), keeping its subtrees (a leaf gets two new leaves)."""
         before = self.subtree_objective(node)
         was_leaf = self.is_leaf(node)
         if was_leaf:
             for side in ("left", "right"):
                 getattr(self, side)[node] = self._new_node(node, self.depth[node] + 1, self.coef[node])
-            self.feature[node], self.threshold_bin[node] = feature, threshold_bin
+            self.feature[node], self.cut[node] = feature, cut
             refit = self._refit(node, self.start[node], self.end[node])
         else:
-            refit = self._refit_split(node, feature, threshold_bin)
+            refit = self._refit_split(node, feature, cut)
         after = refit.share + self.cp * self.n_splits(node)
         if after < before - MIN_IMPROVEMENT:
-            self.feature[node], self.threshold_bin[node] = feature, threshold_bin
+            self.feature[node], self.cut[node] = feature, cut
             # Depths are unchanged: only nodes above a leaf whose rows changed can answer differently.
             self._accept(node, after - before, self._commit(refit))
             return True
         if was_leaf:
-            self.left[node] = self.right[node] = self.feature[node] = self.threshold_bin[node] = LEAF
+            self.left[node] = self.right[node] = self.feature[node] = self.cut[node] = LEAF
             self.size -= 2
         return False
 
@@ -279,16 +285,22 @@ class _LocalSearch:
     # -- OPTIMIZE_NODE_PARALLEL ----------------------------------------------------------------
 
     def _best_leaf_split(self, node: int, features: np.ndarray) -> tuple[int, int]:
-        """Best (feature, bin) for the rows of `node` split into two fresh leaves; (-1, -1) if none."""
+        """Best (feature, cut) over every threshold for the rows of `node` split into two fresh
+        leaves; (-1, -1) if none."""
         problem = self.problem
         start, end = self.start[node], self.end[node]
         if end - start < 2 * problem.min_leaf:
             return -1, -1
-        histogram = _bin_histogram(self.Xs[start:end], self.y[start:end], self.Xb[start:end], features,
-                                   int(problem.n_bins.max()))
-        chosen, threshold_bin, _ = _best_split(histogram, features, problem.n_bins, problem.min_leaf,
-                                               problem.penalty_weights, problem.baseline_sse)
-        return (-1, -1) if chosen < 0 else (int(features[chosen]), int(threshold_bin))
+        if not problem.exact_splits:
+            histogram = _bin_histogram(self.Xs[start:end], self.y[start:end], self.Xb[start:end], features,
+                                       int(problem.n_bins.max()))
+            chosen, edge, _ = _best_split(histogram, features, problem.n_bins, problem.min_leaf,
+                                          problem.penalty_weights, problem.baseline_sse)
+            return (-1, -1) if chosen < 0 else (int(features[chosen]), int(problem.cuts[features[chosen], edge]))
+        chosen, cut, _ = _best_exact_split(self.Xs[start:end], self.y[start:end], self.Xb[start:end],
+                                           self.Xr[start:end], features, problem.n_bins, problem.cuts,
+                                           problem.min_leaf, problem.penalty_weights, problem.baseline_sse)
+        return (-1, -1) if chosen < 0 else (int(features[chosen]), int(cut))
 
     def _optimize_node(self, node: int) -> bool:
         """Try the moves of OPTIMIZE_NODE_PARALLEL at `node`; True if one was accepted."""
@@ -296,14 +308,14 @@ class _LocalSearch:
         if self.is_leaf(node):
             if self.depth[node] >= self.problem.max_depth:
                 return False
-            feature, threshold_bin = self._best_leaf_split(node, all_features)
-            return feature >= 0 and self._try_split(node, feature, threshold_bin)
+            feature, cut = self._best_leaf_split(node, all_features)
+            return feature >= 0 and self._try_split(node, feature, cut)
         left, right = self.left[node], self.right[node]
         if self.is_leaf(left) and self.is_leaf(right):
             # Both subtrees are leaves, refit anyway: the exact best split is the best leaf split.
-            feature, threshold_bin = self._best_leaf_split(node, all_features)
-            current = (self.feature[node], self.threshold_bin[node])
-            if feature >= 0 and (feature, threshold_bin) != current and self._try_split(node, feature, threshold_bin):
+            feature, cut = self._best_leaf_split(node, all_features)
+            current = (self.feature[node], self.cut[node])
+            if feature >= 0 and (feature, cut) != current and self._try_split(node, feature, cut):
                 return True
             return self._try_replace(node, left)
         return self._try_screened_move(node)
@@ -319,37 +331,39 @@ class _LocalSearch:
         slot[upper_leaves] = np.arange(len(upper_leaves))
         start, end = self.start[node], self.end[node]
         sse, through_lower, through_upper = _fixed_leaf_losses(
-            node, self.left, self.right, self.feature, self.threshold_bin, self.intercept, self.coef, slot,
+            node, self.left, self.right, self.feature, self.cut, self.intercept, self.coef, slot,
             lower_leaves.size, upper_leaves.size, self.Xs[start:end], self.y[start:end], self.Xb[start:end],
+            self.Xr[start:end],
             self.row_leaf[start:end], self.end[left] - start, problem.n_bins, problem.min_leaf)
-        sse[self.feature[node], self.threshold_bin[node]] = np.inf  # the current split is no move
+        current = problem.cuts[self.feature[node]] == self.cut[node]
+        sse[self.feature[node], : current.size][current] = np.inf  # the current split is no move
         lower_penalty = self.penalty[lower_leaves].sum() + self.cp * self.n_splits(left)
         upper_penalty = self.penalty[upper_leaves].sum() + self.cp * self.n_splits(right)
-        feature, threshold_bin = np.unravel_index(np.argmin(sse), sse.shape)
+        feature, edge = np.unravel_index(np.argmin(sse), sse.shape)
         bounds = {
-            "split": sse[feature, threshold_bin] / problem.baseline_sse + lower_penalty + upper_penalty + self.cp,
+            "split": sse[feature, edge] / problem.baseline_sse + lower_penalty + upper_penalty + self.cp,
             "lower": through_lower / problem.baseline_sse + lower_penalty,
             "upper": through_upper / problem.baseline_sse + upper_penalty,
         }
         move = min(bounds, key=bounds.get)
         if move == "split":
-            return self._try_split(node, int(feature), int(threshold_bin))
+            return self._try_split(node, int(feature), int(problem.cuts[feature, edge]))
         return self._try_replace(node, left if move == "lower" else right)
 
     # -- LOCALSEARCH ---------------------------------------------------------------------------
 
     def grow_greedy(self, features_per_split: int) -> None:
-        """Grow from the root leaf: split each leaf by its best split among `features_per_split`
+        """Grow from the leaves: split each leaf by its best split among `features_per_split`
         random features while that lowers the objective, to at most max_depth."""
         p = self.Xs.shape[1]
-        stack = [self.root]
+        stack = list(self.leaves(self.root))
         while stack:
             node = stack.pop()
             if self.depth[node] >= self.problem.max_depth:
                 continue
             features = np.sort(self.rng.choice(p, size=features_per_split, replace=False))
-            feature, threshold_bin = self._best_leaf_split(node, features)
-            if feature >= 0 and self._try_split(node, feature, threshold_bin):
+            feature, cut = self._best_leaf_split(node, features)
+            if feature >= 0 and self._try_split(node, feature, cut):
                 stack += [int(self.right[node]), int(self.left[node])]
 
     def run(self) -> None:
@@ -369,7 +383,7 @@ class _LocalSearch:
 
     def structure(self) -> _Structure:
         """The current splits, renumbered breadth first."""
-        return _Structure.renumbered(self.subtree(self.root), self.left, self.right, self.feature, self.threshold_bin)
+        return _Structure.renumbered(self.subtree(self.root), self.left, self.right, self.feature, self.cut)
 
     def training_leaves(self) -> np.ndarray:
         """(n,) breadth-first id (as in `structure`) of the leaf each training row is stored in."""
@@ -380,14 +394,14 @@ class _LocalSearch:
         return assignment
 
     def tree_arrays(self) -> TreeArrays:
-        """The tree in raw input units (thresholds are bin edges; leaf models unstandardized)."""
+        """The tree in raw input units (thresholds midway between training values; leaf models unstandardized)."""
         problem = self.problem
         order = self.subtree(self.root)
         structure = self.structure()
         internal = structure.children_left != LEAF
         threshold = np.full(order.size, np.nan)
         for index in np.flatnonzero(internal):
-            threshold[index] = problem.edges[structure.feature[index]][structure.threshold_bin[index]]
+            threshold[index] = problem.thresholds[structure.feature[index]][structure.cut[index]]
         coef = np.where(internal[:, None], 0.0, self.coef[order] / problem.scale)
         intercept = np.where(internal, 0.0, self.intercept[order] - coef @ problem.mean)
         return TreeArrays(
@@ -401,13 +415,30 @@ class _LocalSearch:
         )
 
     @classmethod
+    def from_depth2(cls, problem: _Problem, cp: float, random_state: int) -> _LocalSearch:
+        """A search positioned at the optimal tree of depth at most 2 over the bin edges."""
+        _, *splits = _best_depth2(problem.Xs, problem.y, problem.Xb, problem.n_bins, problem.min_leaf,
+                                  problem.penalty_weights, problem.baseline_sse, cp)
+        left, right = [LEAF] * 7, [LEAF] * 7
+        feature, cut = [LEAF] * 7, [LEAF] * 7
+        nodes = 1
+        for index, (split_feature, edge) in enumerate(zip(splits[::2], splits[1::2])):
+            if split_feature < 0 or index >= nodes:
+                continue
+            left[index], right[index] = nodes, nodes + 1
+            feature[index], cut[index] = split_feature, problem.cuts[split_feature, edge]
+            nodes += 2
+        arrays = (np.array(values[:nodes], dtype=np.int64) for values in (left, right, feature, cut))
+        return cls.from_structure(problem, cp, random_state, _Structure(*arrays))
+
+    @classmethod
     def from_structure(cls, problem: _Problem, cp: float, random_state: int, structure: _Structure) -> _LocalSearch:
         """A search positioned at the given splits, every leaf refit on the training rows."""
         search = cls(problem, cp, random_state)
         ids = {0: search.root}
         for index in np.flatnonzero(structure.children_left != LEAF):
             node = ids[index]
-            search.feature[node], search.threshold_bin[node] = structure.feature[index], structure.threshold_bin[index]
+            search.feature[node], search.cut[node] = structure.feature[index], structure.cut[index]
             for side, child in (("left", structure.children_left[index]), ("right", structure.children_right[index])):
                 new = search._new_node(node, search.depth[node] + 1, search.coef[node])
                 ids[int(child)] = getattr(search, side)[node] = new
