@@ -9,7 +9,7 @@ shape), action f3:
 2. at depths 1..4 and one lambda, the binned search (`exact_depth=0`, the default beyond depth 1),
    the exact one (`exact_depth=1`, the default at depth 1) and the exact one from the depth-2
    programme (`exact_depth=2`): training objective at cp = 0 and test R^2 with cp tuned.
-Yacht data (../shared/reference/yacht_hydrodynamics.data, when present): 308 hull forms, the
+Yacht data (../shared/reference/yacht_hydrodynamics.data beside the project, or `--yacht PATH`): 308 hull forms, the
 residuary resistance from six hull and speed parameters, split 60/20/20 at random (seed 0); at
 depths 1..4 the ORT (lambda chosen on validation, as fit-ort does) beside the same peers.
 `--quick`: 30k synthetic rows and depths 1..4, a smoke run of the same code.
@@ -17,6 +17,7 @@ depths 1..4 the ORT (lambda chosen on validation, as fit-ort does) beside the sa
 
 from __future__ import annotations
 
+import argparse
 import sys
 import tempfile
 import time
@@ -103,7 +104,8 @@ def docking(quick: bool) -> None:
         total = time.perf_counter() - started
 
     print(f"\n{'depth':>5} {'ORT R2':>8} {'lambda':>7} {'won':>4} {'leaves':>6} {'fit s':>6} | {'CART+LS R2':>9} {'s':>6} | "
-          f"{'LightGBM R2':>9} {'s':>6}   (test R^2; ORT fit s: all lambdas, summed over workers)")
+          f"{'LightGBM R2':>9} {'s':>6}   (test R^2; ORT fit s: all lambdas, summed over workers; LightGBM's "
+          "linear leaves read only the features split on along their path)")
     for depth, rows in log.groupby("depth"):
         best = rows[rows["chosen"]].iloc[0]
         print(f"{depth:>5} {best['test_r2']:>8.4f} {best['regression_lambda']:>7g} "
@@ -131,11 +133,11 @@ def docking(quick: bool) -> None:
         print(f"  depth {depth}: objective {objective}  test R^2 {r2}  fit {seconds} s", flush=True)
 
 
-def yacht() -> None:
-    if not YACHT.exists():
-        print(f"\nyacht data: {YACHT} not found, skipped")
+def yacht(path: Path) -> None:
+    if not path.exists():
+        print(f"\nyacht data: {path} not found, skipped (pass --yacht PATH)")
         return
-    data = np.loadtxt(YACHT, skiprows=2)
+    data = np.loadtxt(path, skiprows=2)
     X, y = data[:, :-1], data[:, -1]
     order = np.random.default_rng(0).permutation(len(y))
     train, validation, test = np.split(order, [int(0.6 * len(y)), int(0.8 * len(y))])
@@ -159,9 +161,12 @@ def yacht() -> None:
 
 
 def main() -> None:
-    quick = "--quick" in sys.argv[1:]
-    docking(quick)
-    yacht()
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="30k synthetic rows, depths 1..4")
+    parser.add_argument("--yacht", type=Path, default=YACHT, help="the UCI yacht hydrodynamics data file")
+    options = parser.parse_args()
+    docking(options.quick)
+    yacht(options.yacht)
 
 
 if __name__ == "__main__":
