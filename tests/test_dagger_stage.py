@@ -19,7 +19,8 @@ from dockxai.storage import file_hash, read_provenance
 from tests.synthetic_episodes import episodes_table, write_episodes
 
 DEPTH = 2
-TINY = dict(depth=DEPTH, iterations=2, episodes=3, seconds=40, validation_seconds=60, validation_episodes=4, jobs=1)
+TINY = dict(depth=DEPTH, iterations=2, episodes=3, seconds=40, validation_seconds=60, validation_episodes=4, jobs=1,
+            weighting="none")
 
 
 def tiny_run(data_dir, **options):
@@ -164,8 +165,10 @@ def test_a_dataset_without_test_episodes_is_one_line(run_cli, tmp_path):
 def test_the_stage_defaults_are_the_librarys():
     from dockxai.distillation import DaggerConfig
 
-    for name in ("iterations", "episodes", "beta", "weighting"):
+    for name in ("iterations", "episodes", "beta"):
         assert getattr(dagger.Config, name) == getattr(DaggerConfig, name), name
+    # The docking stage weights by criticality; the library's default stays plain DAgger.
+    assert dagger.Config.weighting == "criticality" and DaggerConfig.weighting == "none"
     assert dagger.Config.seconds == collect.Config.seconds  # new episodes as long as collect's
     assert dagger.Config().dagger_config().judged_seconds == dagger.Config.validation_seconds == 1000
     assert dagger.Config.regression_lambda in fit_ort.Config.lambdas

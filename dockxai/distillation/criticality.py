@@ -27,10 +27,12 @@ the expert is in no danger.
 
 Of the two, criticality is the measure to use when states are weighted: it asks the question
 VIPER asks (what does a wrong action here cost?) of the simulator that defines the outcome,
-while proximity guesses the answer from one feature. Weighting as such stays off by default
-(`DaggerConfig.weighting = "none"`): it costs rollouts, and plain aggregation has not yet been
-shown to gain from it in closed loop. Raw values become weights by `normalise_weights`: clipped between a
-floor (no state drops out of the fit) and a ceiling (no state stands for hundreds), then mean 1.
+while proximity guesses the answer from one feature. The `dagger` stage weights by criticality
+by default (see docs/guide.md for what it gained in closed loop); the library's
+`DaggerConfig.weighting` stays "none", as other environments need not define it.
+
+Raw values become weights by `normalise_weights`: clipped between a floor (no state drops out of
+the fit) and a ceiling (no state stands for hundreds), then mean 1.
 """
 
 from __future__ import annotations

@@ -85,10 +85,12 @@ class Config:
     """Length of every closed-loop validation episode (s), as long as evaluate's."""
     beta: float = 0.5
     """The agent acts with probability beta^i at each vessel-step of iteration i, the trees otherwise (0: trees only)."""
-    weighting: str = "none"
-    """State weights from iteration 1: none, criticality (rollouts: what a wrong action there costs) or proximity to the shore."""
-    validation_episodes: int = 300
-    """Fixed closed-loop validation starts on which the iterations are compared (not the evaluation starts)."""
+    weighting: str = "criticality"
+    """State weights from iteration 1: criticality (rollouts: what a wrong action there costs), proximity to the shore, or
+    none (plain DAgger)."""
+    validation_episodes: int = 1000
+    """Fixed closed-loop validation starts on which the iterations are compared (not the evaluation starts): the trees
+    sail them alone, which is cheap, and fewer let a lucky iteration win."""
     regression_lambda: float = fit_ort.Config.lambdas[0]
     """ORT only: lasso weight of the leaves (the first of fit-ort's grid; the whole grid would multiply the fit time)."""
     restarts: int = 1
