@@ -27,7 +27,9 @@ ORT := $(foreach a,$(ACTIONS),$(DATA)/metrics/ort_$(a).parquet)
 NNRT := $(foreach a,$(ACTIONS),$(DATA)/metrics/nnrt_$(a).parquet)
 SR := $(foreach a,$(ACTIONS),$(DATA)/metrics/sr_$(a).parquet)
 DAGGER_DEPTH := 3
-DAGGER := $(DATA)/metrics/dagger_ort_$(DAGGER_DEPTH).parquet
+# DAgger at depth 3 (the readable controller) and 2 (the stretch), so the report has it against depth.
+DAGGER_DEPTHS := 2 $(DAGGER_DEPTH)
+DAGGER := $(foreach d,$(DAGGER_DEPTHS),$(DATA)/metrics/dagger_ort_$(d).parquet)
 UNTIL_DOCKED := $(DATA)/episodes_until_docked.parquet
 ORT_UNTIL_DOCKED := $(foreach a,$(ACTIONS),$(DATA)/metrics/ort-untildocked_$(a).parquet)
 EVALUATION := $(DATA)/evaluation/closed_loop.parquet
@@ -75,9 +77,12 @@ $(DATA)/metrics/nnrt_%.parquet: $(EPISODES) | $(STAMP)
 $(DATA)/metrics/sr_%.parquet: $(EPISODES) | $(STAMP)
 	$(FIT) fit-sr --action $* --evaluations 100000 --jobs 1
 
-# DAgger's five depth-3 ORTs; one process for its fits, as make runs another stage beside it.
-$(DAGGER): $(EPISODES) $(AGENT) | $(STAMP)
-	$(FIT) dagger --model ort --depth $(DAGGER_DEPTH) --jobs 1
+# DAgger's five ORTs of one depth; one process for its fits, as make runs another stage beside it.
+$(DATA)/metrics/dagger_ort_%.parquet: $(EPISODES) $(AGENT) | $(STAMP)
+	$(FIT) dagger --model ort --depth $* --jobs 1
+
+# One DAgger run at a time: a run locks the dagger-ort models of every depth.
+$(DATA)/metrics/dagger_ort_2.parquet: | $(DATA)/metrics/dagger_ort_$(DAGGER_DEPTH).parquet
 
 # The thesis' heuristic as a comparison arm: the same starts, each episode cut where it first
 # docks, and plain imitation on it up to DAgger's depth.
