@@ -27,8 +27,9 @@ ORT := $(foreach a,$(ACTIONS),$(DATA)/metrics/ort_$(a).parquet)
 NNRT := $(foreach a,$(ACTIONS),$(DATA)/metrics/nnrt_$(a).parquet)
 SR := $(foreach a,$(ACTIONS),$(DATA)/metrics/sr_$(a).parquet)
 DAGGER_DEPTH := 3
-# DAgger at depth 3 (the readable controller) and 2 (the stretch), so the report has it against depth.
-DAGGER_DEPTHS := 2 $(DAGGER_DEPTH)
+# DAgger's depths (the report draws its rates against depth when there are several, e.g.
+# `make all DAGGER_DEPTHS="2 3"`, about 3 min more per depth); depth 3 keeps make all within 30 min.
+DAGGER_DEPTHS ?= $(DAGGER_DEPTH)
 DAGGER := $(foreach d,$(DAGGER_DEPTHS),$(DATA)/metrics/dagger_ort_$(d).parquet)
 UNTIL_DOCKED := $(DATA)/episodes_until_docked.parquet
 ORT_UNTIL_DOCKED := $(foreach a,$(ACTIONS),$(DATA)/metrics/ort-untildocked_$(a).parquet)
@@ -82,7 +83,8 @@ $(DATA)/metrics/dagger_ort_%.parquet: $(EPISODES) $(AGENT) | $(STAMP)
 	$(FIT) dagger --model ort --depth $* --jobs 1
 
 # One DAgger run at a time: a run locks the dagger-ort models of every depth.
-$(DATA)/metrics/dagger_ort_2.parquet: | $(DATA)/metrics/dagger_ort_$(DAGGER_DEPTH).parquet
+$(foreach d,$(filter-out $(firstword $(DAGGER_DEPTHS)),$(DAGGER_DEPTHS)),$(eval \
+  $(DATA)/metrics/dagger_ort_$(d).parquet: | $(DATA)/metrics/dagger_ort_$(firstword $(DAGGER_DEPTHS)).parquet))
 
 # The thesis' heuristic as a comparison arm: the same starts, each episode cut where it first
 # docks, and plain imitation on it up to DAgger's depth.
@@ -92,7 +94,8 @@ $(UNTIL_DOCKED): $(AGENT) | $(STAMP)
 $(DATA)/metrics/ort-untildocked_%.parquet: $(UNTIL_DOCKED) | $(STAMP)
 	$(FIT) fit-ort --episodes-table until-docked --action $* --max-depth $(DAGGER_DEPTH) --jobs 1
 
-$(EVALUATION): $(AGENT) $(LMT) $(ORT) $(NNRT) $(SR) $(DAGGER) $(ORT_UNTIL_DOCKED) | $(STAMP)
+# DAgger, the longest single job after the ORT sweeps, starts early so that short jobs fill the end.
+$(EVALUATION): $(AGENT) $(LMT) $(DAGGER) $(ORT) $(NNRT) $(SR) $(ORT_UNTIL_DOCKED) | $(STAMP)
 	$(DOCKXAI) evaluate
 
 $(REPORT): $(EVALUATION) | $(STAMP)
