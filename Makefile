@@ -83,8 +83,7 @@ $(DATA)/metrics/dagger_ort_%.parquet: $(EPISODES) $(AGENT) | $(STAMP)
 	$(FIT) dagger --model ort --depth $* --jobs 1
 
 # One DAgger run at a time: a run locks the dagger-ort models of every depth.
-$(foreach d,$(filter-out $(firstword $(DAGGER_DEPTHS)),$(DAGGER_DEPTHS)),$(eval \
-  $(DATA)/metrics/dagger_ort_$(d).parquet: | $(DATA)/metrics/dagger_ort_$(firstword $(DAGGER_DEPTHS)).parquet))
+$(filter-out $(firstword $(DAGGER)),$(DAGGER)): | $(firstword $(DAGGER))
 
 # The thesis' heuristic as a comparison arm: the same starts, each episode cut where it first
 # docks, and plain imitation on it up to DAgger's depth.

@@ -49,34 +49,6 @@ def interaction_data(seed, n=300):
     return X, y + 0.1 * rng.normal(size=n)
 
 
-@pytest.mark.parametrize("depth", [1, 2])
-def test_binned_search_objective_equals_brute_force_over_all_binned_splits(depth):
-    X, y = interaction_data(3)
-    regression_lambda, cp, min_leaf = 1e-3, 1e-3, 10
-    model = OptimalTreeRegressor(max_depth=depth, min_samples_leaf=min_leaf, cp=cp, regression_lambda=regression_lambda,
-                                 n_restarts=8, max_bins=16, exact_depth=0, random_state=0).fit(X, y)
-    baseline = np.sum((y - y.mean()) ** 2)
-    memo = {}
-
-    def best(rows, depth_left):
-        """Least objective of any tree of depth <= depth_left on these rows, every split tried."""
-        key = (rows.tobytes(), depth_left)
-        if key not in memo:
-            value = lasso_share(X[rows], y[rows], baseline, regression_lambda, training_scale(X))
-            for feature, thresholds in enumerate(model.bin_edges_ if depth_left else []):
-                for threshold in thresholds:
-                    left, right = rows & (X[:, feature] <= threshold), rows & (X[:, feature] > threshold)
-                    if left.sum() >= min_leaf and right.sum() >= min_leaf:
-                        value = min(value, cp + best(left, depth_left - 1) + best(right, depth_left - 1))
-            memo[key] = value
-        return memo[key]
-
-    optimum = best(np.ones(len(y), dtype=bool), depth)
-    assert model.objective_ == pytest.approx(optimum, abs=1e-9)
-    assert tree_objective(model.tree_, X, y, regression_lambda, cp) == pytest.approx(model.objective_, abs=1e-10)
-    assert model.tree_.max_depth <= depth
-
-
 def brute_force_optimum(X, y, depth, thresholds, regression_lambda, cp, min_leaf):
     """Least objective of any tree of depth <= `depth` whose splits take the given thresholds per
     feature, every leaf an exact lasso fit (scikit-learn), by exhaustive recursion."""
@@ -95,6 +67,18 @@ def brute_force_optimum(X, y, depth, thresholds, regression_lambda, cp, min_leaf
         return memo[key]
 
     return best(np.ones(len(y), dtype=bool), depth)
+
+
+@pytest.mark.parametrize("depth", [1, 2])
+def test_binned_search_objective_equals_brute_force_over_all_binned_splits(depth):
+    X, y = interaction_data(3)
+    regression_lambda, cp, min_leaf = 1e-3, 1e-3, 10
+    model = OptimalTreeRegressor(max_depth=depth, min_samples_leaf=min_leaf, cp=cp, regression_lambda=regression_lambda,
+                                 n_restarts=8, max_bins=16, exact_depth=0, random_state=0).fit(X, y)
+    optimum = brute_force_optimum(X, y, depth, model.bin_edges_, regression_lambda, cp, min_leaf)
+    assert model.objective_ == pytest.approx(optimum, abs=1e-9)
+    assert tree_objective(model.tree_, X, y, regression_lambda, cp) == pytest.approx(model.objective_, abs=1e-10)
+    assert model.tree_.max_depth <= depth
 
 
 def test_depth_one_is_the_optimum_over_every_threshold_not_only_the_bin_edges():

@@ -43,9 +43,9 @@ from __future__ import annotations
 import inspect
 import math
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import pandas as pd
@@ -56,6 +56,9 @@ from sklearn.utils.validation import has_fit_parameter
 from dockxai.distillation.criticality import normalise_weights
 from dockxai.evaluation.metrics import regression_scores, wilson_interval
 from dockxai.simulation.rollout import Rollout
+
+if TYPE_CHECKING:
+    from dockxai.parallel import TaskMap
 
 Policy = Callable[[np.ndarray], np.ndarray]
 """States (N, n_states) -> actions (N, n_actions)."""
@@ -71,9 +74,6 @@ _LABEL_BATCH = 65536
 EPISODES_PER_TASK = 250
 """Validation starts that one task of a mapped closed loop rolls out."""
 
-TaskMap = Callable[..., Iterable[Any]]
-"""`task_map(function, arguments, shared=(), name="")`: `function(*shared, *a)` for each
-argument tuple `a`, in that order (`dockxai.parallel.TaskMap`)."""
 
 
 @dataclass(frozen=True)
