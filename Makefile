@@ -100,10 +100,11 @@ $(EVALUATION): $(AGENT) $(LMT) $(DAGGER) $(ORT) $(NNRT) $(SR) $(ORT_UNTIL_DOCKED
 $(REPORT): $(EVALUATION) | $(STAMP)
 	$(DOCKXAI) report
 
-# Retrain the shipped agent from scratch (not part of `all`; about an hour on 2 cores).
+# Retrain the shipped agent from scratch (not part of `all`; 47 min on 2 cores).
 agent: $(STAMP)
 	$(DOCKXAI) train-agent --out $(DATA)/agent
 	cp $(DATA)/agent/agent.pt $(AGENT)
+	cp $(DATA)/agent/training_log.parquet $(dir $(AGENT))training_log.parquet
 
 docs: $(STAMP)
 	$(BIN)/python docs/generate_cli_reference.py

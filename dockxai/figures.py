@@ -170,6 +170,50 @@ def dagger_curves(metrics, agent, title: str, path: Path) -> Path:
     return save_figure(figure, path)
 
 
+def training_curves(log, path: Path) -> Path:
+    """Learning curves of `dockxai train-agent`, one colour per phase, against vessel-steps
+    (millions): the deterministic policy's collision and docked rates (%, 95 % Wilson bands) on
+    the evaluation starts of the current region (solid) and, where run, on the validation starts
+    (dotted); the mean return of the training episodes. Dashed lines start each phase, triangles
+    mark promotions, a star the exported policy."""
+    figure, axes = plt.subplots(3, 1, figsize=(10, 8.5), sharex=True)
+    panels = ((axes[0], "collided", "collisions (%)"), (axes[1], "docked", "docked (%)"))
+    for k, (phase, rows) in enumerate(log.groupby("phase", sort=False)):
+        colour = f"C{k % 10}"
+        steps = rows["total_steps"].to_numpy() / 1e6
+        begin = (rows["total_steps"].iloc[0] - rows["phase_steps"].iloc[0]) / 1e6
+        for ax, what, _ in panels:
+            for prefix, style, name in (("eval", "-", "evaluation"), ("val", ":", "validation")):
+                values = rows[f"{prefix}_{what}"].to_numpy(dtype=float)
+                if np.isnan(values).all():
+                    continue
+                ax.fill_between(steps, 100 * rows[f"{prefix}_{what}_low"], 100 * rows[f"{prefix}_{what}_high"],
+                                color=colour, alpha=0.15)
+                ax.plot(steps, 100 * values, style, marker=".", color=colour, label=f"{phase}, {name} starts")
+            promoted = rows["promoted"].to_numpy(dtype=bool)
+            if promoted.any():
+                ax.plot(steps[promoted], 100 * rows.loc[promoted, f"eval_{what}"], "v", color="black")
+        axes[2].plot(steps, rows["train_return"], marker=".", color=colour)
+        for ax in axes:
+            ax.axvline(begin, color="black", linestyle="--", linewidth=0.8)
+        axes[0].text(begin, 1.02, f" {phase}", transform=axes[0].get_xaxis_transform(), fontsize=9)
+    selected = np.flatnonzero(log["selected"].to_numpy(dtype=bool))
+    if len(selected):
+        last = log.iloc[selected[-1]]
+        prefix = "eval" if np.isnan(last["val_episodes"]) else "val"
+        for ax, what, _ in panels:
+            ax.plot(last["total_steps"] / 1e6, 100 * last[f"{prefix}_{what}"], "*", markersize=14, color="red")
+    axes[0].set_ylabel(panels[0][2])
+    axes[1].set_ylabel(panels[1][2])
+    axes[2].set_ylabel("mean return of training episodes")
+    axes[2].set_xlabel("vessel-steps (millions)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, loc="upper right")
+    figure.tight_layout()
+    return save_figure(figure, path)
+
+
 def complexity_curves(fronts: dict, ort_logs: dict, lmt_test, path: Path) -> Path:
     """Test R^2 against complexity, one panel per action: each formula of the symbolic-regression
     front against its length (nodes), the chosen ORT of each depth and the LMT against their leaves.

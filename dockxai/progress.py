@@ -8,8 +8,13 @@ from contextlib import contextmanager
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+LOG_WIDTH = 200
+"""Columns of a bar's line when stderr is a pipe or log, where rich's 80 cut its counts and times."""
+
 stderr_console = Console(stderr=True)
 """Where progress and warnings go; results go to stdout."""
+if not stderr_console.is_terminal:
+    stderr_console.width = max(stderr_console.width, LOG_WIDTH)
 
 
 _waiting = None

@@ -19,7 +19,7 @@ from dockxai.simulation.phases import start_region
 TINY = TrainConfig(
     plan=(PhasePlan("LP2", 512, 40), PhasePlan("LP4", 512, 40)),
     n_vessels=8, rollout_steps=32, batch_size=64, n_epochs=1, hidden=(32, 32),
-    evaluation_episodes=4, chunk_steps=256, checkpoint_minutes=0.0,
+    evaluation_episodes=4, chunk_steps=256, checkpoint_minutes=0.0, validation_episodes=0,
 )
 
 
@@ -65,6 +65,7 @@ def test_training_runs_saves_and_exports(tmp_path, capsys):
     assert all("steps/s" in line and "det docked" in line and "…" not in line for line in lines)
     agent = load_policy(path)
     assert agent.metadata["total_steps"] >= 1024
+    assert agent.metadata["seed"] == TINY.seed and agent.metadata["versions"]["torch"] == torch.__version__
     log = pd.read_parquet(tmp_path / "training_log.parquet")
     assert list(log.columns) == list(TRAINING_LOG_COLUMNS) and len(log) == 4  # one row per evaluation
     assert list(log["phase"].unique()) == ["LP2", "LP4"]
@@ -276,3 +277,13 @@ def test_an_action_does_not_depend_on_the_number_of_threads(threads):
     finally:
         torch.set_num_threads(previous[0])
         threadpool_limits(limits=previous[1], user_api="blas")
+
+
+def test_training_leaves_nothing_in_the_temp_directory(tmp_path, monkeypatch):
+    import tempfile
+
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
+    training.train(replace(TINY, plan=(PhasePlan("LP2", 512, 40),)), tmp_path / "run", quiet=True)
+    assert (tmp_path / "run" / "agent.pt").exists() and not list(scratch.glob("SB3-*"))  # SB3's log folders

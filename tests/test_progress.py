@@ -68,3 +68,18 @@ def test_every_long_command_runs_its_stage_under_the_spinner(terminal, monkeypat
     code, _, err = run_cli("--data-dir", str(tmp_path), command, *arguments)
     assert (code, seen) == (0, [True]), err
     assert progress._waiting is None
+
+
+def test_a_bar_written_to_a_log_keeps_its_whole_line():
+    import os
+    import subprocess
+    import sys
+
+    script = ("from dockxai.progress import progress_bar\n"
+              "with progress_bar() as bar:\n"
+              "    task = bar.add_task('closed loop', total=1000, status='167 configurations x 1000 episodes')\n"
+              "    bar.update(task, completed=1000)\n")
+    environment = {name: value for name, value in os.environ.items() if name != "COLUMNS"}
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True, env=environment)
+    assert "1000/1000" in done.stderr and "167 configurations x 1000 episodes" in done.stderr
+    assert "…" not in done.stderr

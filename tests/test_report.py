@@ -17,6 +17,7 @@ from dockxai import ACTION_COLUMNS, STATE_COLUMNS
 SECTIONS = (
     "Dataset (thesis §3.3, Table 3.3, Figure 3.3)",
     "The agent alone (thesis §4.1)",
+    "How the agent was trained",
     "Linear Model Tree (thesis §4.2, Table 4.2)",
     "Optimal Regression Trees (thesis §4.3, Tables 4.4–4.8)",
     "The depth-1 ORT for f3 (thesis Figure 4.12, Table 4.3)",
@@ -43,8 +44,8 @@ class _Images(HTMLParser):
 
 @pytest.fixture(scope="module")
 def tiny_study(tmp_path_factory):
-    """collect -> fit-lmt -> fit-ort (all actions) -> fit-nnrt (f3) -> fit-sr (all actions) -> dagger -> evaluate
-    -> report, all small."""
+    """train-agent (for its log; the shipped agent drives) -> collect -> fit-lmt -> fit-ort (all actions)
+    -> fit-nnrt (f3) -> fit-sr (all actions) -> dagger -> evaluate -> report, all small."""
     from dockxai.cli import main
 
     data = tmp_path_factory.mktemp("study")
@@ -55,6 +56,7 @@ def tiny_study(tmp_path_factory):
         except SystemExit as exit_:
             assert exit_.code in (0, None), f"dockxai {' '.join(arguments)} failed"
 
+    run("train-agent", "--steps-scale", "0.0002", "--phases", "LP4", "--vessels", "8")  # a training log
     run("collect", "--episodes", "16", "--seconds", "150")
     run("fit-lmt", "--max-leaves", "12")
     run("fit-ort", "--action", "all", "--max-depth", "2", "--lambdas", "1e-4", "--restarts", "1")
@@ -79,7 +81,8 @@ def test_every_section_table_and_figure_is_there(tiny_study):
                     "Chosen depth per action", "Pooled test metrics", "Best NNRT per depth for f3", "Provenance",
                     "Each iteration's five trees on 4 validation starts", "plain imitation beside DAgger",
                     "The five chosen formulas", "The five formulas replacing the whole agent (sr:all:best)",
-                    "The Pareto front of f3", "The Pareto front of a2", "The shortest formula that drives like the agent"):
+                    "The Pareto front of f3", "The Pareto front of a2", "The shortest formula that drives like the agent",
+                    "Each learning phase: its budget spent, promotions"):
         assert caption in markdown, caption
     figures = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", markdown)
     for action in ("f1", "f2", "f3", "a1", "a2"):
@@ -87,7 +90,7 @@ def test_every_section_table_and_figure_is_there(tiny_study):
                          "passes)", markdown, flags=re.M), action
     for name in ("start_points.png", "ort_fit_time.png", "ort_f3_depth1.png", "nnrt_f3_loss.png", "sr_complexity.png",
                  "scenario_agent_trajectory.png", "scenario_ort_all_chosen_importance.png", "dagger_ort_1.png",
-                 "dagger-ort_f3_1.png"):
+                 "dagger-ort_f3_1.png", "training.png"):
         assert name in figures, name
 
 
@@ -416,3 +419,46 @@ def test_the_page_works_offline_in_headless_chromium(tiny_study):
         assert not errors, errors
     finally:
         driver.quit()
+
+
+def _training_log_rows():
+    """A hand-made training log: LP1 promoted once at x0.50, LP4 validated on 500 starts, two selections."""
+    from dockxai.agent.train import TRAINING_LOG_COLUMNS
+
+    rows = []
+    plan = [("LP1", 0.5, 1, 0), ("LP1", 1.0, 0, 0), ("LP4", 1.0, 0, 1), ("LP4", 1.0, 0, 2), ("LP4", 1.0, 0, 3)]
+    for k, (phase, fraction, promoted, validated) in enumerate(plan):
+        row = dict.fromkeys(TRAINING_LOG_COLUMNS, np.nan)
+        steps = 500_000 * (k + 1)
+        row.update(phase=phase, fraction=fraction, total_steps=steps, phase_steps=steps if phase == "LP1" else steps - 1_000_000,
+                   wall_seconds=60.0 * (k + 1), steps_per_second=8000.0 + k, train_return=10.0 * k,
+                   eval_episodes=200.0, eval_docked=0.9, eval_docked_low=0.85, eval_docked_high=0.94,
+                   eval_collided=0.05, eval_collided_low=0.03, eval_collided_high=0.09,
+                   promoted=bool(promoted), event="widened" if promoted else "", selected=validated in (1, 3))
+        if validated:
+            row.update(val_episodes=500.0, val_docked=0.96, val_docked_low=0.94, val_docked_high=0.97,
+                       val_collided=0.012 * validated, val_collided_low=0.005, val_collided_high=0.03)
+        rows.append(row)
+    return rows
+
+
+def test_the_training_section_follows_the_training_log(tmp_path):
+    import pandas as pd
+
+    from dockxai.layout import DataDir
+    from dockxai.stages import report
+    from dockxai.storage import provenance
+
+    data = DataDir(tmp_path)
+    text = report.run(report.Config(), data).markdown.read_text()
+    assert "Run `make agent (or dockxai train-agent)` to make it" in text  # no log, no episodes of the shipped agent
+    data.training_log.write(pd.DataFrame(_training_log_rows()), provenance("train-agent", seed=0))
+    text = report.run(report.Config(), data).markdown.read_text()
+    section = text.split("## How the agent was trained")[1].split("\n## ")[0]
+    assert "2.5 M vessel-steps in 5 min" in section and "also sails 500 fixed validation starts" in section
+    phases = [line for line in section.splitlines() if line.startswith("| LP")]
+    assert [line.split(" | ")[1] for line in phases] == ["2", "3"]  # evaluations per phase
+    assert "x0.50 at 0.5 M" in phases[0] and phases[1].count(" at ") == 0
+    # The exported policy is the last selected one (2.5 M steps), judged on its validation rates.
+    assert "after 2.50 M vessel-steps (LP4), with collisions 3.6 % [" in section
+    assert (data.report_dir / "training.png").stat().st_size > 5_000

@@ -89,24 +89,29 @@ def test_train_agent_builds_the_training_configuration(tmp_path, monkeypatch, ru
 
     calls = []
 
-    def fake_train(config, out, *, resume, quiet, phases):
-        calls.append((config, out, resume, phases))
+    def fake_train(config, out, *, resume, quiet, phases, command):
+        calls.append((config, out, resume, phases, command))
         return out / "agent.pt"
 
     monkeypatch.setattr(training, "train", fake_train)
     code, out, err = run_cli("--quiet", "--data-dir", str(tmp_path), "--seed", "5", "train-agent", "--steps-scale", "0.001",
                              "--phases", "lp1, LP2")
     assert code == 0, err
-    config, folder, resume, phases = calls[0]
+    config, folder, resume, phases, command = calls[0]
+    assert command is None  # not started as `dockxai`: no command line to record
     assert folder == tmp_path / "agent" and folder.is_dir() and not resume and phases == ("LP1", "LP2")
     defaults = training.TrainConfig()
     assert config.seed == 5 and config.n_vessels == defaults.n_vessels and config.torch_threads == defaults.torch_threads
     assert [p.steps for p in config.plan] == [max(1, int(p.steps * 0.001)) for p in training.DEFAULT_PLAN]
     assert config.chunk_steps == max(defaults.n_vessels, int(defaults.chunk_steps * 0.001))
+    assert config.validation_episodes == max(20, int(defaults.validation_episodes * 0.001))
     assert f"agent written to {tmp_path / 'agent' / 'agent.pt'}" in out
 
-    code, _, _ = run_cli("--data-dir", str(tmp_path), "train-agent", "--vessels", "8", "--threads", "2", "--resume")
+    arguments = ["--data-dir", str(tmp_path), "train-agent", "--vessels", "8", "--threads", "2", "--resume"]
+    monkeypatch.setattr(sys, "argv", ["/venv/bin/dockxai", *arguments])
+    code, _, _ = run_cli(*arguments)
     assert code == 0 and calls[1][0].n_vessels == 8 and calls[1][0].torch_threads == 2 and calls[1][2]
+    assert calls[1][4] == f"dockxai --data-dir {tmp_path} train-agent --vessels 8 --threads 2 --resume"
 
 
 @pytest.mark.parametrize(("arguments", "message"), [
@@ -125,7 +130,8 @@ def test_the_training_log_has_the_documented_columns(tmp_path):
     from dockxai.agent.train import PhasePlan, TrainConfig, train
 
     tiny = TrainConfig(plan=(PhasePlan("LP2", 256, 30),), n_vessels=4, rollout_steps=32, batch_size=64, n_epochs=1,
-                       hidden=(16, 16), evaluation_episodes=2, chunk_steps=128, checkpoint_minutes=0.0)
+                       hidden=(16, 16), evaluation_episodes=2, chunk_steps=128, checkpoint_minutes=0.0,
+                       validation_episodes=0)
     train(tiny, tmp_path / "agent", quiet=True)
     log = DataDir(tmp_path).training_log.read()  # checks every documented column and kind
     assert list(log.columns) == list(DataDir(tmp_path).training_log.spec.schema) and len(log) >= 1

@@ -26,6 +26,8 @@ POLICY_FORMAT = "dockxai-policy"
 POLICY_VERSION = 1
 DEFAULT_AGENT = Path(__file__).parent / "default" / "docking_agent.pt"
 """The shipped agent, trained with `dockxai train-agent` (see its metadata)."""
+DEFAULT_TRAINING_LOG = DEFAULT_AGENT.parent / "training_log.parquet"
+"""The training log of the shipped agent (`training_log` in docs/schemas.md), shipped beside it."""
 
 ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh}
 

@@ -30,6 +30,7 @@ from rich.text import Text
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.distributions import SquashedDiagGaussianDistribution
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.vec_env import VecNormalize
@@ -85,9 +86,13 @@ DEFAULT_PLAN = (
     PhasePlan("LP1", 1_500_000, 300, widening=(0.5, 1.0), promote_collisions=0.01),
     PhasePlan("LP2", 3_000_000, 400, widening=(0.3, 0.6, 1.0)),
     PhasePlan("LP3", 1_000_000, 700, promote_collisions=0.02),
-    PhasePlan("LP4", 6_000_000, 800, widening=(0.5, 0.75, 1.0), promote_docked=0.92, promote_collisions=0.03,
-              stop_when_promoted=False, final_learning_rate=1e-4),
+    PhasePlan("LP4", 9_000_000, 800, widening=(0.5, 0.75, 1.0), promote_docked=0.92, promote_collisions=0.03,
+              stop_when_promoted=False, final_learning_rate=1e-4, final_clip_range=0.1, anneal_log_std=-2.3),
 )
+"""The recipe of `make agent`. On LP4's full region the run fine-tunes: a smaller step size and
+clip range, and exploration noise annealed towards a standard deviation of 0.1, so that the
+deterministic policy, the one exported, is close to the policy that was trained; the exported
+policy is then chosen by deterministic validation (`TrainConfig.validation_episodes`)."""
 
 
 @dataclass(frozen=True)
@@ -122,7 +127,8 @@ class TrainConfig:
     chunk_steps: int = 200_000
     """Vessel-steps between promotion checks."""
     checkpoint_minutes: float = 3.0
-    torch_threads: int = 1
+    torch_threads: int = 2
+    """torch threads of the PPO updates (the runs of a seed are the same for the same count)."""
     seed: int = 0
     distribution: str = "clipped"
     """How actions are drawn while training. "clipped": a Gaussian around the tanh-bounded mean,
@@ -130,7 +136,7 @@ class TrainConfig:
     output, so that every drawn action lies in [-1, 1]; "gsde": SB3's state-dependent
     exploration, squashed by tanh. In each case the deterministic action is tanh of the mean
     network's output, the policy that is exported."""
-    validation_episodes: int = 0
+    validation_episodes: int = 1000
     """Fixed validation starts (drawn apart from the evaluation starts) on which each policy of
     the final region is also tried. When > 0 the exported policy is the one with the best lower
     confidence bound of `docked - 3 collided` there (docked rate's 95 % Wilson lower bound minus
@@ -302,13 +308,16 @@ def build_model(config: TrainConfig, region: StartRegion, episode_seconds: int,
     policy_class = {"clipped": TanhMeanPolicy, "squashed": SquashedGaussianPolicy, "gsde": ActorCriticPolicy}
     if config.distribution == "gsde":
         policy_kwargs["squash_output"] = True
-    return PPO(
+    model = PPO(
         policy_class[config.distribution], venv, n_steps=config.rollout_steps, batch_size=config.batch_size,
         learning_rate=curriculum.learning_rate if curriculum else config.learning_rate,
         clip_range=curriculum.clip_range if curriculum else config.clip_range,
         n_epochs=config.n_epochs, gamma=config.gamma, gae_lambda=config.gae_lambda, target_kl=config.target_kl,
         use_sde=config.distribution == "gsde", policy_kwargs=policy_kwargs, seed=config.seed, device="cpu", verbose=0,
     )
+    # SB3 would make an empty log folder in the temp directory at every `learn`; our log is our own.
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
 
 
 def exported_policy(model: PPO, config: TrainConfig) -> DockingPolicy:
@@ -456,14 +465,15 @@ def _deterministic_torch(threads: int) -> Iterator[None]:
 
 def train(
     config: TrainConfig, out_dir: Path, *, resume: bool = False, quiet: bool = False,
-    phases: tuple[str, ...] | None = None, warm_start: Path | None = None,
+    phases: tuple[str, ...] | None = None, warm_start: Path | None = None, command: str | None = None,
 ) -> Path:
     """Train (or resume) and export the agent to `out_dir/agent.pt`; returns that path.
 
     Writes `out_dir/checkpoint.pt` every `checkpoint_minutes` and `out_dir/training_log.parquet`
     (one row per evaluation, see `_log_row`). `phases` restricts the plan to some learning phases
     (in plan order). `warm_start` starts from the weights, optimizer and normalization of another
-    run's checkpoint. The same config and seed give the same agent on CPU.
+    run's checkpoint. `command` (the command line that started the run) goes into the agent's
+    metadata. The same config and seed give the same agent on CPU.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     checkpoint = out_dir / "checkpoint.pt"
@@ -482,7 +492,7 @@ def train(
                 curriculum.next_phase()
                 run.save()
         run.save()
-        return export(model, config, progress, out_dir, run.best_policy)
+        return export(model, config, progress, out_dir, run.best_policy, command=command)
 
 
 class _Run:
@@ -632,14 +642,30 @@ def _log_row(row: dict[str, Any], progress: Progress, chunk_seconds: float) -> d
     return {name: values[name] for name in TRAINING_LOG_COLUMNS}
 
 
+def library_versions() -> dict[str, str]:
+    """Versions of Python and of the libraries a trained agent depends on."""
+    import platform
+    from importlib.metadata import version
+
+    names = ("dockxai", "torch", "stable-baselines3", "numpy", "numba", "gymnasium")
+    return {"python": platform.python_version(), **{name: version(name) for name in names}}
+
+
 def export(model: PPO, config: TrainConfig, progress: Progress, out_dir: Path,
-           best_policy: dict[str, torch.Tensor] | None = None) -> Path:
-    """Write the agent file (the best policy on the final region, else the last) and the training log."""
+           best_policy: dict[str, torch.Tensor] | None = None, *, command: str | None = None) -> Path:
+    """Write the agent file (the best policy on the final region, else the last) and the training log.
+
+    The metadata records the command, the config and seed, the versions of the libraries that
+    shape the result, the wall time (s, summed over resumed runs) and the promotion points.
+    """
     policy = exported_policy(model, config)
     if best_policy is not None:
         policy.load_state_dict(best_policy)
     metadata = {
         "trained_with": "dockxai train-agent (Stable-Baselines3 PPO)",
+        "command": command,
+        "seed": config.seed,
+        "versions": library_versions(),
         "config": config.to_dict(),
         "total_steps": progress.total_steps,
         "wall_seconds": round(progress.wall_seconds, 1),

@@ -127,6 +127,79 @@ def agent_section(document: Document, data: DataDir) -> None:
     }]), f"The PPO agent over the evaluation starts (thesis: {thesis.THESIS_EPISODES} episodes)", digits=0))
 
 
+def _training_log(data: DataDir) -> tuple[pd.DataFrame, str] | None:
+    """The training log to show and where it came from: the data directory's own, else the
+    shipped agent's when the study's episodes were made by the shipped agent; None otherwise."""
+    from dockxai.agent.policy import DEFAULT_AGENT, DEFAULT_TRAINING_LOG
+    from dockxai.layout import TableFile
+    from dockxai.storage import file_hash
+
+    if data.training_log.exists():
+        return data.training_log.read(), data.training_log.path.relative_to(data.root).as_posix()
+    if not (DEFAULT_TRAINING_LOG.exists() and data.episodes.exists()):
+        return None
+    used = data.episodes.provenance().get("inputs", {}).get(DEFAULT_AGENT.name)
+    if used != file_hash(DEFAULT_AGENT):
+        return None
+    shipped = TableFile(data, data.training_log.spec, DEFAULT_TRAINING_LOG, "make agent")
+    return shipped.read(), "the shipped agent's training log"
+
+
+def _promotions(rows: pd.DataFrame) -> str:
+    """'x0.50 at 1.2 M; x1.00 at 2.0 M': the region fraction promoted from, at which vessel-step."""
+    return "; ".join(f"x{r.fraction:.2f} at {r.total_steps / 1e6:.1f} M" for r in rows.itertuples()) or "none"
+
+
+def training_section(document: Document, data: DataDir) -> None:
+    document.add(Heading("How the agent was trained"))
+    found = _training_log(data)
+    if found is None:
+        document.add(Missing("the agent's training log", "make agent (or dockxai train-agent)"))
+        return
+    log, source = found
+    if log.empty:
+        document.add(Missing("rows in the agent's training log", "make agent (or dockxai train-agent)"))
+        return
+    validation = log["val_episodes"].dropna()
+    chosen = log[log["selected"]]
+    document.add(Paragraph(
+        f"From {source}: PPO through the learning phases {', '.join(log['phase'].unique())}, each warm-started from "
+        f"the one before, {log['total_steps'].iloc[-1] / 1e6:.1f} M vessel-steps in "
+        f"{log['wall_seconds'].iloc[-1] / 60:.0f} min. After each chunk of training the deterministic policy sails "
+        f"{int(log['eval_episodes'].iloc[-1])} fixed starts of the phase's current region; when it docks and "
+        "avoids the quay often enough the region widens or the phase ends (a promotion)."
+        + (f" On the last phase's full region every policy also sails {int(validation.iloc[-1])} fixed validation "
+           "starts, and the exported policy is the one with the best pessimistic score there (the docked rate's lower "
+           "95 % bound minus three times the collision rate's upper bound)." if len(validation) else "")))
+    rows = []
+    for phase, rows_of in log.groupby("phase", sort=False):
+        last = rows_of.iloc[-1]
+        before = log[log["total_steps"] < rows_of["total_steps"].min()]
+        started = before["wall_seconds"].iloc[-1] if len(before) else 0.0
+        rows.append({"phase": phase, "evaluations": len(rows_of),
+                     "vessel-steps (M)": f"{last['phase_steps'] / 1e6:.2f}",
+                     "wall time (min)": f"{(last['wall_seconds'] - started) / 60:.1f}",
+                     "steps/s (median)": f"{rows_of['steps_per_second'].median():,.0f}",
+                     "promotions (from region fraction)": _promotions(rows_of[rows_of["promoted"]]),
+                     "last collisions [95 % CI]": _measured(last["eval_collided"], int(last["eval_episodes"])),
+                     "last docked [95 % CI]": _measured(last["eval_docked"], int(last["eval_episodes"]))})
+    document.add(Table(pd.DataFrame(rows), "Each learning phase: its budget spent, promotions and the deterministic "
+                                           "policy's last rates on its evaluation starts", digits=0))
+    if len(chosen):
+        best = chosen.iloc[-1]
+        judged = "val" if not _missing(best["val_episodes"]) else "eval"
+        episodes = int(best[f"{judged}_episodes"])
+        document.add(Paragraph(
+            f"Exported: the policy after {best['total_steps'] / 1e6:.2f} M vessel-steps ({best['phase']}), with "
+            f"collisions {_measured(best[f'{judged}_collided'], episodes)} and docked "
+            f"{_measured(best[f'{judged}_docked'], episodes)} on the {episodes} "
+            f"{'validation' if judged == 'val' else 'evaluation'} starts it was chosen on (rates of a choice are "
+            "optimistic; the agent's section above measures it on other starts)."))
+    document.add(Figure(figures.training_curves(log, data.report_figure("training")).name,
+                        "Learning curves: the deterministic policy's rates per evaluation (95 % bands), phase starts "
+                        "(dashed), promotions (triangles) and the exported policy (star)"))
+
+
 def lmt_section(document: Document, data: DataDir) -> None:
     document.add(Heading("Linear Model Tree (thesis §4.2, Table 4.2)"))
     metrics = data.lmt_metrics.read_if_present()
@@ -166,14 +239,16 @@ def ort_sections(document: Document, data: DataDir) -> None:
         reference = thesis.ORT_R2[action]
         for row in best.itertuples(index=False):
             depth = int(row.depth)
-            rows.append({"depth": depth, "λ (lasso)": f"{row.regression_lambda:g}", "leaves": int(row.n_leaves),
+            rows.append({"depth": depth, "λ (lasso)": f"{row.regression_lambda:g}",
+                         "restart won": f"{int(row.winning_restart) + 1} of {int(row.restarts)}", "leaves": int(row.n_leaves),
                          "MAE": row.test_mae, "MSE": row.test_mse, "R²": row.test_r2,
                          "thesis R²": reference[depth - 1] if depth <= len(reference) else np.nan,
                          **_closed_loop_columns(closed.get(f"ort:{action}:{depth}")),
                          **({"thesis collisions [95 % CI]": _thesis_rate(thesis.ORT_F3_FAILURE[depth - 1])}
                             if action == "f3" and depth <= len(thesis.ORT_F3_FAILURE) else {})})
-        document.add(Table(pd.DataFrame(rows), f"Best ORT per depth for {action}: test split ({ERRORS_NOTE}), and in "
-                                               f"closed loop replacing {action}"))
+        document.add(Table(pd.DataFrame(rows), f"Best ORT per depth for {action}: the λ and the restart (1: the "
+                                               f"greedy start) that won on validation, the test split ({ERRORS_NOTE}), "
+                                               f"and the closed loop replacing {action}"))
         failures = thesis.ORT_F3_FAILURE if action == "f3" else None
         curves = figures.depth_curves(best, closed, action, reference, failures, data.report_figure(f"ort_{action}_depth"))
         document.add(interactive.depth_curves(best, closed, action, reference, failures, (Figure(
@@ -579,6 +654,7 @@ def build_document(data: DataDir) -> Document:
                            "those come from its own agent and data, so they are a reference, not a target."))
     dataset_section(document, data)
     agent_section(document, data)
+    training_section(document, data)
     lmt_section(document, data)
     ort_sections(document, data)
     depth_one_tree_section(document, data)

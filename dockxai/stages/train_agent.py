@@ -6,6 +6,8 @@ phases to run and writes a weights-only agent file with its training log (`agent
 
 from __future__ import annotations
 
+import shlex
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -71,10 +73,15 @@ def run(config: Config, data: DataDir, *, resume: bool = False, quiet: bool = Fa
     sizes = {"n_vessels": config.vessels, "torch_threads": config.threads}
     train_config = TrainConfig(plan=plan, activation=config.activation, seed=config.seed,
                                **{name: value for name, value in sizes.items() if value is not None})
-    train_config = replace(train_config, chunk_steps=max(train_config.n_vessels,
-                                                         int(TrainConfig.chunk_steps * min(1.0, config.steps_scale))))
+    small = min(1.0, config.steps_scale)  # a scaled-down run also evaluates less often and on fewer starts
+    train_config = replace(train_config, chunk_steps=max(train_config.n_vessels, int(TrainConfig.chunk_steps * small)),
+                           validation_episodes=max(20, int(TrainConfig.validation_episodes * small)))
     out = config.out or data.agent_dir
     if config.out is None:
         data.create(out)
-    path = train(train_config, out, resume=resume, quiet=quiet, phases=tuple(p.upper() for p in config.phases))
+    program = Path(sys.argv[0])
+    started_as_dockxai = program.name == "dockxai" or (program.name == "__main__.py" and program.parent.name == "dockxai")
+    command = shlex.join(["dockxai", *sys.argv[1:]]) if started_as_dockxai else None
+    path = train(train_config, out, resume=resume, quiet=quiet, phases=tuple(p.upper() for p in config.phases),
+                 command=command)
     return Summary(path, resume)
