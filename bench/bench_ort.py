@@ -7,7 +7,8 @@ shape), action f3:
    cores), and per depth its chosen tree's test R^2 beside the two peers of that depth, fitted on
    the same training rows (min 20 rows per leaf, 64 bins, one thread each), with their fit times;
 2. at depths 1..4 and one lambda, the binned search (`exact_depth=0`, the default beyond depth 1),
-   the exact one (`exact_depth=1`, the default at depth 1) and the exact one from the depth-2
+   the binned one whose split thresholds are then refined exactly (`refine_thresholds=True`), the
+   exact one (`exact_depth=1`, the default at depth 1) and the exact one from the depth-2
    programme (`exact_depth=2`): training objective at cp = 0 and test R^2 with cp tuned.
 Yacht data (../shared/reference/yacht_hydrodynamics.data beside the project, or `--yacht PATH`): 308 hull forms, the
 residuary resistance from six hull and speed parameters, split 60/20/20 at random (seed 0); at
@@ -116,14 +117,16 @@ def docking(quick: bool) -> None:
           f"{'met' if total <= TARGET_SECONDS else 'NOT met'})", flush=True)
 
     regression_lambda = config.lambdas[0]
-    print(f"\nbinned / exact / exact from the depth-2 programme (exact_depth 0 / 1 / 2), lambda {regression_lambda:g}, "
-          f"{config.restarts} restarts: training objective at cp = 0, test R^2 with cp tuned, its fit s")
+    print(f"\nbinned / binned, thresholds refined / exact / exact from the depth-2 programme, lambda "
+          f"{regression_lambda:g}, {config.restarts} restarts: training objective at cp = 0, test R^2 with cp tuned, "
+          "its fit s")
+    variants = ({"exact_depth": 0}, {"exact_depth": 0, "refine_thresholds": True}, {"exact_depth": 1},
+                {"exact_depth": 2})
     for depth in range(1, 5):
         cells = []
-        for exact_depth in (0, 1, 2):
+        for variant in variants:
             settings = dict(max_depth=depth, min_samples_leaf=MIN_SAMPLES_LEAF, regression_lambda=regression_lambda,
-                            n_restarts=config.restarts, max_bins=MAX_BINS, exact_depth=exact_depth, random_state=0,
-                            n_jobs=JOBS)
+                            n_restarts=config.restarts, max_bins=MAX_BINS, random_state=0, n_jobs=JOBS, **variant)
             untuned = OptimalTreeRegressor(cp=0.0, **settings).fit(X, y)
             started = time.perf_counter()
             tuned = OptimalTreeRegressor(**settings).fit(X, y, X_val, y_val)

@@ -74,30 +74,53 @@ def test_binned_search_objective_equals_brute_force_over_all_binned_splits(depth
     X, y = interaction_data(3)
     regression_lambda, cp, min_leaf = 1e-3, 1e-3, 10
     model = OptimalTreeRegressor(max_depth=depth, min_samples_leaf=min_leaf, cp=cp, regression_lambda=regression_lambda,
-                                 n_restarts=8, max_bins=16, exact_depth=0, random_state=0).fit(X, y)
+                                 n_restarts=8, max_bins=16, exact_depth=0, refine_thresholds=False,
+                                 random_state=0).fit(X, y)
     optimum = brute_force_optimum(X, y, depth, model.bin_edges_, regression_lambda, cp, min_leaf)
     assert model.objective_ == pytest.approx(optimum, abs=1e-9)
     assert tree_objective(model.tree_, X, y, regression_lambda, cp) == pytest.approx(model.objective_, abs=1e-10)
     assert model.tree_.max_depth <= depth
 
 
-def test_depth_one_is_the_optimum_over_every_threshold_not_only_the_bin_edges():
+def knot_data():
+    """A break of the target on feature 0 between two of its 8 bins' edges; (X, y, knot, every
+    threshold of each feature)."""
     rng = np.random.default_rng(11)
     X = rng.uniform(-1, 1, (240, 2)) * [1.0, 30.0]
     edges = np.quantile(X[:, 0], np.linspace(0, 1, 9)[1:-1])
-    knot = (edges[3] + edges[4]) / 2 + 0.013  # the break of the target lies between two bin edges
+    knot = (edges[3] + edges[4]) / 2 + 0.013
     y = np.where(X[:, 0] <= knot, 1 + X[:, 1] / 30, -1 - X[:, 0]) + 0.05 * rng.normal(size=240)
-    regression_lambda, min_leaf = 1e-3, 10
     every = [np.unique(column)[:-1] / 2 + np.unique(column)[1:] / 2 for column in X.T]
+    return X, y, knot, every
+
+
+def test_depth_one_is_the_optimum_over_every_threshold_not_only_the_bin_edges():
+    X, y, knot, every = knot_data()
+    regression_lambda, min_leaf = 1e-3, 10
     optimum = brute_force_optimum(X, y, 1, every, regression_lambda, 0.0, min_leaf)
     exact = OptimalTreeRegressor(max_depth=1, min_samples_leaf=min_leaf, cp=0.0, regression_lambda=regression_lambda,
                                  n_restarts=1, max_bins=8, random_state=0).fit(X, y)
     binned = OptimalTreeRegressor(max_depth=1, min_samples_leaf=min_leaf, cp=0.0, regression_lambda=regression_lambda,
-                                  n_restarts=1, max_bins=8, exact_depth=0, random_state=0).fit(X, y)
+                                  n_restarts=1, max_bins=8, exact_depth=0, refine_thresholds=False,
+                                  random_state=0).fit(X, y)
     assert exact.objective_ == pytest.approx(optimum, rel=1e-9)
     assert binned.objective_ > optimum * (1 + 1e-3)  # the bins alone miss it
     assert exact.tree_.feature[0] == 0 and abs(exact.tree_.threshold[0] - knot) < 0.05
     assert tree_objective(exact.tree_, X, y, regression_lambda, 0.0) == pytest.approx(exact.objective_, rel=1e-9)
+
+
+def test_binned_splits_get_the_exact_threshold_of_the_feature_the_bins_chose():
+    X, y, knot, every = knot_data()
+    regression_lambda, min_leaf = 1e-3, 10
+    fits = {refine: OptimalTreeRegressor(max_depth=1, min_samples_leaf=min_leaf, cp=0.0,
+                                         regression_lambda=regression_lambda, n_restarts=1, max_bins=8, exact_depth=0,
+                                         refine_thresholds=refine, random_state=0).fit(X, y) for refine in (False, True)}
+    assert fits[False].tree_.feature[0] == fits[True].tree_.feature[0] == 0
+    only_feature_0 = [every[0], np.array([])]
+    optimum = brute_force_optimum(X, y, 1, only_feature_0, regression_lambda, 0.0, min_leaf)
+    assert fits[True].objective_ == pytest.approx(optimum, rel=1e-9)
+    assert fits[True].objective_ < fits[False].objective_ * (1 - 1e-3)
+    assert abs(fits[True].tree_.threshold[0] - knot) < 0.05
 
 
 def test_depth_two_is_the_optimum_over_all_trees_on_discrete_data():

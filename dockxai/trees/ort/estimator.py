@@ -57,6 +57,10 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
         greedily below, instead of the plain greedy tree. "auto": 1 when max_depth is 1 (the
         fit is then the optimum over every split), else 0 (on the docking data, exact splits of
         deeper trees gained no test accuracy and cost time; bench/bench_ort.py).
+    refine_thresholds : bool, default=False
+        With binned leaf splits (exact_depth 0), the bins choose the feature and its threshold is
+        then the best of every threshold of that feature, found exactly as with exact_depth 1.
+        Off by default: on the docking data it raised no test R^2 and cost time (bench/bench_ort.py).
     validation_fraction : float, default=0.2
         Share of the rows held out to tune cp when cp="auto" and no validation data is passed.
     random_state : int, RandomState or None, default=None
@@ -97,6 +101,7 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
         "n_restarts": [Interval(Integral, 1, None, closed="left")],
         "max_bins": [Interval(Integral, 2, 255, closed="both")],
         "exact_depth": [StrOptions({"auto"}), Interval(Integral, 0, 2, closed="both")],
+        "refine_thresholds": ["boolean"],
         "validation_fraction": [Interval(Real, 0, 1, closed="neither")],
         "random_state": ["random_state"],
         "n_jobs": [Integral, None],
@@ -112,6 +117,7 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
         n_restarts: int = 10,
         max_bins: int = 64,
         exact_depth: int | str = "auto",
+        refine_thresholds: bool = False,
         validation_fraction: float = 0.2,
         random_state: int | np.random.RandomState | None = None,
         n_jobs: int | None = None,
@@ -123,6 +129,7 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
         self.n_restarts = n_restarts
         self.max_bins = max_bins
         self.exact_depth = exact_depth
+        self.refine_thresholds = refine_thresholds
         self.validation_fraction = validation_fraction
         self.random_state = random_state
         self.n_jobs = n_jobs
@@ -202,6 +209,7 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
             max_depth=self.max_depth,
             min_leaf=self.min_samples_leaf,
             exact_splits=self._exact_depth() >= 1,
+            refine_splits=bool(self.refine_thresholds),
             edges=self.bin_edges_,
             thresholds=thresholds,
             mean=mean,
@@ -256,7 +264,7 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
     @classmethod
     def from_payload(cls, payload: dict[str, Any]) -> OptimalTreeRegressor:
         """A fitted estimator from `to_payload` output; ValueError if the payload is malformed."""
-        model = payload_estimator(cls, payload, _PAYLOAD_KEYS, added_params=("exact_depth",))
+        model = payload_estimator(cls, payload, _PAYLOAD_KEYS, added_params=("exact_depth", "refine_thresholds"))
         model._validate_params()
         n_features = payload_count(payload, "n_features_in")
         if payload_count(payload, "n_outputs") != 1:

@@ -44,6 +44,7 @@ class _Problem:
     max_depth: int
     min_leaf: int
     exact_splits: bool  # leaf splits over every threshold (else over the bin edges only)
+    refine_splits: bool  # without exact_splits, the binned split's feature gets its exact best threshold
     edges: list[np.ndarray]  # per feature, the raw threshold of each bin boundary
     thresholds: list[np.ndarray]  # per feature, the raw threshold of each cut
     mean: np.ndarray  # (p,) raw = Xs * scale + mean
@@ -296,7 +297,12 @@ class _LocalSearch:
                                        int(problem.n_bins.max()))
             chosen, edge, _ = _best_split(histogram, features, problem.n_bins, problem.min_leaf,
                                           problem.penalty_weights, problem.baseline_sse)
-            return (-1, -1) if chosen < 0 else (int(features[chosen]), int(problem.cuts[features[chosen], edge]))
+            if chosen < 0:
+                return -1, -1
+            if not problem.refine_splits:
+                return int(features[chosen]), int(problem.cuts[features[chosen], edge])
+            # The bins chose the feature; its threshold is the exact best among all of that feature's.
+            features = features[chosen:chosen + 1]
         chosen, cut, _ = _best_exact_split(self.Xs[start:end], self.y[start:end], self.Xb[start:end],
                                            self.Xr[start:end], features, problem.n_bins, problem.cuts,
                                            problem.min_leaf, problem.penalty_weights, problem.baseline_sse)
