@@ -167,7 +167,7 @@ def train_agent_command(
     config = train_agent.Config(out=out, phases=tuple(p.upper() for p in parse_names(phases)), activation=activation,
                                 steps_scale=steps_scale, vessels=vessels, threads=threads, seed=options.seed)
     run_stage(context, "train-agent", config,
-              lambda: train_agent.run(config, options.data, resume=resume, quiet=options.quiet),
+              lambda: train_agent.run(config, options.data, resume=resume, quiet=options.quiet, command=_command_line),
               lock_root=None if out is None else DataDir(out))
 
 

@@ -203,8 +203,8 @@ def training_curves(log, path: Path) -> Path:
         prefix = "eval" if np.isnan(last["val_episodes"]) else "val"
         for ax, what, _ in panels:
             ax.plot(last["total_steps"] / 1e6, 100 * last[f"{prefix}_{what}"], "*", markersize=14, color="red")
-    axes[0].set_ylabel(panels[0][2])
-    axes[1].set_ylabel(panels[1][2])
+    for ax, _, label in panels:
+        ax.set_ylabel(label)
     axes[2].set_ylabel("mean return of training episodes")
     axes[2].set_xlabel("vessel-steps (millions)")
     for ax in axes:

@@ -98,7 +98,7 @@ def test_train_agent_builds_the_training_configuration(tmp_path, monkeypatch, ru
                              "--phases", "lp1, LP2")
     assert code == 0, err
     config, folder, resume, phases, command = calls[0]
-    assert command is None  # not started as `dockxai`: no command line to record
+    assert command == f"dockxai --quiet --data-dir {tmp_path} --seed 5 train-agent --steps-scale 0.001 --phases 'lp1, LP2'"
     assert folder == tmp_path / "agent" and folder.is_dir() and not resume and phases == ("LP1", "LP2")
     defaults = training.TrainConfig()
     assert config.seed == 5 and config.n_vessels == defaults.n_vessels and config.torch_threads == defaults.torch_threads
@@ -108,7 +108,6 @@ def test_train_agent_builds_the_training_configuration(tmp_path, monkeypatch, ru
     assert f"agent written to {tmp_path / 'agent' / 'agent.pt'}" in out
 
     arguments = ["--data-dir", str(tmp_path), "train-agent", "--vessels", "8", "--threads", "2", "--resume"]
-    monkeypatch.setattr(sys, "argv", ["/venv/bin/dockxai", *arguments])
     code, _, _ = run_cli(*arguments)
     assert code == 0 and calls[1][0].n_vessels == 8 and calls[1][0].torch_threads == 2 and calls[1][2]
     assert calls[1][4] == f"dockxai --data-dir {tmp_path} train-agent --vessels 8 --threads 2 --resume"

@@ -171,11 +171,9 @@ def training_section(document: Document, data: DataDir) -> None:
         + (f" On the last phase's full region every policy also sails {int(validation.iloc[-1])} fixed validation "
            "starts, and the exported policy is the one with the best pessimistic score there (the docked rate's lower "
            "95 % bound minus three times the collision rate's upper bound)." if len(validation) else "")))
-    rows = []
-    for phase, rows_of in log.groupby("phase", sort=False):
+    rows, started = [], 0.0
+    for phase, rows_of in log.groupby("phase", sort=False):  # phases run one after another
         last = rows_of.iloc[-1]
-        before = log[log["total_steps"] < rows_of["total_steps"].min()]
-        started = before["wall_seconds"].iloc[-1] if len(before) else 0.0
         rows.append({"phase": phase, "evaluations": len(rows_of),
                      "vessel-steps (M)": f"{last['phase_steps'] / 1e6:.2f}",
                      "wall time (min)": f"{(last['wall_seconds'] - started) / 60:.1f}",
@@ -183,6 +181,7 @@ def training_section(document: Document, data: DataDir) -> None:
                      "promotions (from region fraction)": _promotions(rows_of[rows_of["promoted"]]),
                      "last collisions [95 % CI]": _measured(last["eval_collided"], int(last["eval_episodes"])),
                      "last docked [95 % CI]": _measured(last["eval_docked"], int(last["eval_episodes"]))})
+        started = last["wall_seconds"]
     document.add(Table(pd.DataFrame(rows), "Each learning phase: its budget spent, promotions and the deterministic "
                                            "policy's last rates on its evaluation starts", digits=0))
     if len(chosen):

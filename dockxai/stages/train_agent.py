@@ -6,8 +6,6 @@ phases to run and writes a weights-only agent file with its training log (`agent
 
 from __future__ import annotations
 
-import shlex
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -63,8 +61,10 @@ class Summary:
         return [f"agent written to {self.path}{resumed}"]
 
 
-def run(config: Config, data: DataDir, *, resume: bool = False, quiet: bool = False) -> Summary:
-    """Train (or, with `resume`, continue from the folder's checkpoint) and export the agent."""
+def run(config: Config, data: DataDir, *, resume: bool = False, quiet: bool = False,
+        command: str | None = None) -> Summary:
+    """Train (or, with `resume`, continue from the folder's checkpoint) and export the agent;
+    `command`, the command line that asked for it, goes into the agent's metadata."""
     from dataclasses import replace
 
     from dockxai.agent.train import DEFAULT_PLAN, TrainConfig, train
@@ -79,9 +79,6 @@ def run(config: Config, data: DataDir, *, resume: bool = False, quiet: bool = Fa
     out = config.out or data.agent_dir
     if config.out is None:
         data.create(out)
-    program = Path(sys.argv[0])
-    started_as_dockxai = program.name == "dockxai" or (program.name == "__main__.py" and program.parent.name == "dockxai")
-    command = shlex.join(["dockxai", *sys.argv[1:]]) if started_as_dockxai else None
     path = train(train_config, out, resume=resume, quiet=quiet, phases=tuple(p.upper() for p in config.phases),
                  command=command)
     return Summary(path, resume)
