@@ -80,8 +80,10 @@ EPISODES_PER_TASK = 250
 class DaggerConfig:
     """Settings of one DAgger run; every field is worth recording in provenance."""
 
-    iterations: int = 10
-    """DAgger iterations after iteration 0 (the plain fit on the initial dataset)."""
+    iterations: int = 20
+    """DAgger iterations after iteration 0 (the plain fit on the initial dataset). A learner of
+    fixed capacity need not settle: once the expert's share has decayed its closed-loop rates can
+    swing between iterations, and more iterations give the choice of the kept one more candidates."""
     episodes: int = 100
     """New episodes rolled out per iteration."""
     seconds: int = 1000

@@ -76,9 +76,8 @@ class Config:
     depth: int = 3
     """Depth of every tree: the ORT's maximum depth; for lmt, the maximum depth of each action's LMT (at most 2^depth leaves)."""
     iterations: int = 20
-    """DAgger iterations after iteration 0 (plain imitation of the collected episodes). Once the agent's share has
-    decayed, the trees' closed-loop rates swing from one iteration to the next rather than settle; more iterations give
-    the validation more candidates near the best of that swing."""
+    """DAgger iterations after iteration 0 (plain imitation of the collected episodes); the kept one is chosen on the
+    validation starts, and the trees' rates keep swinging between iterations once the agent's share has decayed."""
     episodes: int = 100
     """New episodes rolled out per iteration."""
     seconds: int = 500
