@@ -372,7 +372,7 @@ def dagger_section(document: Document, data: DataDir) -> None:
         metrics, record = table.read(), table.provenance()
         agent = record.get("agent_validation")
         shown = pd.DataFrame({
-            "iteration": metrics["iteration"], "agent share": metrics["expert_probability"].map(lambda v: f"{v:.3f}"),
+            "iteration": metrics["iteration"], "agent share": metrics["expert_probability"].map(lambda v: f"{v:.3g}"),
             "rows": metrics["rows"], "collisions [95 % CI]": [_rate(row, "collision") for _, row in metrics.iterrows()],
             "docked [95 % CI]": [_rate(row, "docked") for _, row in metrics.iterrows()],
             "mean time to dock (s)": metrics["mean_time_to_dock"].round(0),
