@@ -422,19 +422,21 @@ def test_the_page_works_offline_in_headless_chromium(tiny_study):
 
 
 def _training_log_rows():
-    """A hand-made training log: LP1 promoted once at x0.50, LP4 validated on 500 starts, two selections."""
+    """A hand-made training log: LP1 promoted once at x0.50, LP4 validated on 500 starts, promoted twice on
+    its full region (training goes on), two selections."""
     from dockxai.agent.train import TRAINING_LOG_COLUMNS
 
     rows = []
-    plan = [("LP1", 0.5, 1, 0), ("LP1", 1.0, 0, 0), ("LP4", 1.0, 0, 1), ("LP4", 1.0, 0, 2), ("LP4", 1.0, 0, 3)]
-    for k, (phase, fraction, promoted, validated) in enumerate(plan):
+    plan = [("LP1", 0.5, "widened", 0), ("LP1", 1.0, "", 0), ("LP4", 1.0, "", 1), ("LP4", 1.0, "promoted", 2),
+            ("LP4", 1.0, "promoted", 3)]
+    for k, (phase, fraction, event, validated) in enumerate(plan):
         row = dict.fromkeys(TRAINING_LOG_COLUMNS, np.nan)
         steps = 500_000 * (k + 1)
         row.update(phase=phase, fraction=fraction, total_steps=steps, phase_steps=steps if phase == "LP1" else steps - 1_000_000,
                    wall_seconds=60.0 * (k + 1), steps_per_second=8000.0 + k, train_return=10.0 * k,
                    eval_episodes=200.0, eval_docked=0.9, eval_docked_low=0.85, eval_docked_high=0.94,
                    eval_collided=0.05, eval_collided_low=0.03, eval_collided_high=0.09,
-                   promoted=bool(promoted), event="widened" if promoted else "", selected=validated in (1, 3))
+                   promoted=event != "", event=event, selected=validated in (1, 3))
         if validated:
             row.update(val_episodes=500.0, val_docked=0.96, val_docked_low=0.94, val_docked_high=0.97,
                        val_collided=0.012 * validated, val_collided_low=0.005, val_collided_high=0.03)
@@ -458,7 +460,9 @@ def test_the_training_section_follows_the_training_log(tmp_path):
     assert "2.5 M vessel-steps in 5 min" in section and "also sails 500 fixed validation starts" in section
     phases = [line for line in section.splitlines() if line.startswith("| LP")]
     assert [line.split(" | ")[1] for line in phases] == ["2", "3"]  # evaluations per phase
-    assert "x0.50 at 0.5 M" in phases[0] and phases[1].count(" at ") == 0
+    assert "x0.50 at 0.5 M" in phases[0] and phases[0].count(" at ") == 1
+    # Promotions on the full region that do not end the phase are counted, not listed.
+    assert "x1.00 met 2 times (training went on), first at 2.0 M" in phases[1] and phases[1].count(" at ") == 1
     # The exported policy is the last selected one (2.5 M steps), judged on its validation rates.
     assert "after 2.50 M vessel-steps (LP4), with collisions 3.6 % [" in section
     assert (data.report_dir / "training.png").stat().st_size > 5_000

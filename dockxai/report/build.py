@@ -146,8 +146,15 @@ def _training_log(data: DataDir) -> tuple[pd.DataFrame, str] | None:
 
 
 def _promotions(rows: pd.DataFrame) -> str:
-    """'x0.50 at 1.2 M; x1.00 at 2.0 M': the region fraction promoted from, at which vessel-step."""
-    return "; ".join(f"x{r.fraction:.2f} at {r.total_steps / 1e6:.1f} M" for r in rows.itertuples()) or "none"
+    """'x0.50 at 1.2 M; x1.00 at 2.0 M': the region fraction promoted from, at which vessel-step; a
+    phase that trains on past its promotion on the full region gets the count of those instead."""
+    continuing = rows["event"] == "promoted"
+    parts = [f"x{r.fraction:.2f} at {r.total_steps / 1e6:.1f} M" for r in rows[~continuing].itertuples()]
+    if continuing.any():
+        first = rows[continuing].iloc[0]
+        parts.append(f"x{first['fraction']:.2f} met {int(continuing.sum())} times (training went on), first at "
+                     f"{first['total_steps'] / 1e6:.1f} M")
+    return "; ".join(parts) or "none"
 
 
 def training_section(document: Document, data: DataDir) -> None:
