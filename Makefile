@@ -100,7 +100,7 @@ $(EVALUATION): $(AGENT) $(LMT) $(DAGGER) $(ORT) $(NNRT) $(SR) $(ORT_UNTIL_DOCKED
 $(REPORT): $(EVALUATION) | $(STAMP)
 	$(DOCKXAI) report
 
-# Retrain the shipped agent from scratch (not part of `all`; 47 min on 2 cores).
+# Retrain the shipped agent from scratch (not part of `all`; under an hour on 2 cores, the README has the measured time).
 agent: $(STAMP)
 	$(DOCKXAI) train-agent --out $(DATA)/agent
 	cp $(DATA)/agent/agent.pt $(AGENT)
