@@ -1,8 +1,10 @@
 """Closed-loop speed: vessel-steps per second of the batched rollout when the agent drives, when
 five depth-10 trees drive (no agent call at all), and the simulator alone (the peer both are
-measured against); then the cost of a whole `evaluate --episodes 1000` from those rates. The
-agent's batched inference (`DockingPolicy.act`, numpy's BLAS) is also timed beside the same
-network through torch (`forward`), its peer.
+measured against); then the closed loop as `evaluate` sails it (`sail`: chunks of one
+configuration over two processes of one inference thread each) beside one rollout of every vessel
+with two inference threads (the engine it replaced), and the cost of a whole
+`evaluate --episodes 1000` from that rate. The agent's batched inference (`DockingPolicy.act`,
+numpy's BLAS) is also timed beside the same network through torch (`forward`), its peer.
 
 Uses the fitted ORTs of `data/` when `make all` has made them, else random depth-10 trees with
 thresholds at quantiles of docking-like states. `--full` also times one real closed loop of every
@@ -25,7 +27,7 @@ from synthetic import docking_like  # noqa: E402
 
 from dockxai import ACTION_COLUMNS  # noqa: E402
 from dockxai.agent.policy import inference_threads, load_policy  # noqa: E402
-from dockxai.evaluation.closed_loop import closed_loop, single_configurations, uniform_sets  # noqa: E402
+from dockxai.evaluation.closed_loop import closed_loop, sail, single_configurations, uniform_sets  # noqa: E402
 from dockxai.evaluation.models import ActionModel, Configuration, GroupedController, ModelLibrary  # noqa: E402
 from dockxai.layout import DataDir, ModelRef  # noqa: E402
 from dockxai.simulation.phases import start_region  # noqa: E402
@@ -68,6 +70,7 @@ def five_deep_trees(library: ModelLibrary) -> tuple[Configuration, str]:
 
 def steps_per_second(controller, n: int, seconds: int) -> float:
     eta, nu, target = start_region("LP4").sample(np.random.default_rng(0), n)
+    rollout(controller, eta[:8], nu[:8], target[:8], 2, record=False)  # compiles the simulator first
     started = time.perf_counter()
     rollout(controller, eta, nu, target, seconds, record=False)
     return n * seconds / (time.perf_counter() - started)
@@ -106,6 +109,8 @@ def main() -> None:
     parser.add_argument("--vessels", type=int, default=4000)
     parser.add_argument("--seconds", type=int, default=100)
     parser.add_argument("--threads", type=int, default=2, help="threads of the agent's inference")
+    parser.add_argument("--jobs", type=int, default=2, help="processes of `sail` (one inference thread each)")
+    parser.add_argument("--episodes", type=int, default=1000, help="starts per configuration of the closed loops")
     parser.add_argument("--inference-states", type=int, default=100_000,
                         help="states per inference call (evaluate asks the agent for about this many)")
     parser.add_argument("--full", action="store_true", help="also time a real 1000-episode closed loop of data/")
@@ -129,18 +134,36 @@ def main() -> None:
     print(f"five trees drive ({source}): {by_trees:12,.0f} vessel-steps/s "
           f"({by_trees / by_agent:5.1f} x the agent's rate, {physics / by_trees:4.1f} x slower than the simulator)")
 
+    singles = [Configuration(f"{a}:10", {a: trees.models[a]}) for a in ACTION_COLUMNS]
+    groups, episodes = singles + singles[:3], options.episodes
+    eta, nu, target = start_region("LP4").sample(np.random.default_rng(0), episodes)
+    steps = len(groups) * episodes * seconds
+    started = time.perf_counter()
+    sail(agent, groups, eta, nu, target, seconds, quiet=True, description="bench", jobs=options.jobs)
+    chunked = steps / (time.perf_counter() - started)
+    inference_threads(options.threads)
+    repeat = len(groups)
+    started = time.perf_counter()
+    rollout(GroupedController(agent.policy.act, groups, episodes), np.tile(eta, (repeat, 1)), np.tile(nu, (repeat, 1)),
+            np.tile(target, (repeat, 1)), seconds, record=False)
+    whole = steps / (time.perf_counter() - started)
+    print(f"closed loop of {len(groups)} single depth-10 replacements x {episodes} episodes x {seconds} s:")
+    print(f"  sail, chunks over {options.jobs} processes (evaluate): {chunked:12,.0f} vessel-steps/s")
+    print(f"  one rollout of all, {options.threads} threads (peer):   {whole:12,.0f} vessel-steps/s "
+          f"(ratio {chunked / whole:4.2f})")
+
     configurations = single_configurations(library) + uniform_sets(library)
     with_agent = sum(len(c.models) < len(ACTION_COLUMNS) for c in configurations)
     trees_only = len(configurations) - with_agent
     if len(configurations) > 1:
-        estimate = 1000 * 1000 * (with_agent / by_agent + trees_only / by_trees)
+        estimate = 1000 * 1000 * (with_agent / chunked + trees_only / (2 * by_trees))
         print(f"evaluate --episodes 1000 over the {len(configurations)} configurations of {DATA} "
               f"({with_agent} with the agent, {trees_only} trees only): about {estimate / 60:.1f} min of closed loop "
               "at these rates (target <= 6 min), before validation and the depth search")
     if options.full and len(configurations) > 1:
         eta, nu, target = start_region("LP4").sample(np.random.default_rng(0), 1000)
         started = time.perf_counter()
-        closed_loop(agent, configurations, eta, nu, target, 1000, quiet=False, description="bench")
+        closed_loop(agent, configurations, eta, nu, target, 1000, quiet=False, description="bench", jobs=options.jobs)
         print(f"measured: {len(configurations)} configurations x 1000 episodes x 1000 s in "
               f"{(time.perf_counter() - started) / 60:.1f} min")
 

@@ -181,12 +181,13 @@ def simulate_command(
     episodes: int = option(simulate.Config, "episodes"),
     phase: str = option(simulate.Config, "phase"),
     replace: str = option(simulate.Config, "replace"),
+    jobs: int = option(simulate.Config, "jobs"),
 ) -> None:
     """Run the agent (or trees in its place) for one episode (trace + plots) or over many random starts."""
     options = settings(context)
     config = simulate.Config(agent=agent, pose=simulate.parse_pose(pose) if pose else None,
                              seconds=steps if steps is not None else seconds, episodes=episodes, phase=phase.upper(),
-                             replace=replace, seed=options.seed)
+                             replace=replace, seed=options.seed, jobs=jobs)
     run_stage(context, "simulate", config,
               lambda: simulate.run(config, options.data, quiet=options.quiet, scheduler=options.scheduler))
 
@@ -329,7 +330,7 @@ def evaluate_command(
     collision_margin: float = option(evaluate.Config, "collision_margin"),
     docked_margin: float = option(evaluate.Config, "docked_margin"),
     search_rounds: int = option(evaluate.Config, "search_rounds"),
-    threads: int = option(evaluate.Config, "threads"),
+    jobs: int = option(evaluate.Config, "jobs"),
     only: str = option(evaluate.Config, "only", default=""),
     agent: Path = option(evaluate.Config, "agent"),
 ) -> None:
@@ -338,7 +339,7 @@ def evaluate_command(
     options = settings(context)
     config = evaluate.Config(episodes=episodes, seconds=seconds, phase=phase.upper(),
                              validation_episodes=validation_episodes, collision_margin=collision_margin,
-                             docked_margin=docked_margin, search_rounds=search_rounds, threads=threads,
+                             docked_margin=docked_margin, search_rounds=search_rounds, jobs=jobs,
                              only=parse_names(only), seed=options.seed, agent=agent)
     run_stage(context, "evaluate", config,
               lambda: evaluate.run(config, options.data, quiet=options.quiet, scheduler=options.scheduler))

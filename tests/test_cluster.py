@@ -31,7 +31,7 @@ from tests.synthetic_formulas import write_front  # noqa: E402
 
 COLLECT = ("collect", "--episodes", "8", "--seconds", "40", "--split", "50/25/25")
 FIT_ORT = ("fit-ort", "--action", "f3", "--max-depth", "3", "--lambdas", "1e-4,1e-3", "--restarts", "1", "--jobs", "1")
-EVALUATE = ("evaluate", "--episodes", "20", "--seconds", "40", "--validation-episodes", "10", "--threads", "1")
+EVALUATE = ("evaluate", "--episodes", "20", "--seconds", "40", "--validation-episodes", "10", "--jobs", "1")
 OTHERS = (  # the other stages that take --scheduler, at tiny sizes
     ("fit-lmt", "--max-leaves", "4", "--min-samples-leaf", "10"),
     ("fit-nnrt", "--action", "f3", "--max-depth", "1", "--lambdas", "1e-3,1e-2", "--inits", "2", "--routing-steps", "5",

@@ -13,7 +13,8 @@ from scipy.stats import binomtest
 from dockxai import ACTION_COLUMNS, STATE_COLUMNS
 from dockxai.agent.policy import DockingPolicy, PolicyArchitecture, load_policy, save_policy
 from dockxai.errors import DockxaiError
-from dockxai.evaluation.closed_loop import closed_loop
+from dockxai.evaluation import closed_loop as closed_loop_module
+from dockxai.evaluation.closed_loop import closed_loop, sail
 from dockxai.evaluation.metrics import wilson_interval
 from dockxai.evaluation.models import ActionModel, Configuration, GroupedController, ModelLibrary
 from dockxai.layout import DataDir, ModelRef
@@ -78,6 +79,24 @@ def test_a_model_echoing_the_agent_gives_the_agents_rates(agent):
     assert results.loc[0, "collisions"] == results.loc[1, "collisions"]
     assert results.loc[0, "docked_rate"] == results.loc[1, "docked_rate"]
     assert results.loc[0, "collisions"] > 0  # a random policy hits the quay: the comparison means something
+
+
+def test_a_configuration_sails_the_same_whatever_the_processes_and_its_company(agent, data_dir, monkeypatch):
+    """Chunks of one configuration and a few starts: two local processes, this process, or the
+    configuration sailed alone give the same rows."""
+    monkeypatch.setattr(closed_loop_module, "EPISODES_PER_TASK", 4)
+    library = ModelLibrary(DataDir(data_dir))
+    one = Configuration("lmt:f3", {"f3": library.get("lmt", "f3")})
+    five = Configuration("lmt:all", {a: library.get("lmt", a) for a in ACTION_COLUMNS})
+    eta, nu, target = starts(10, seed=5)
+    everything = [Configuration("agent"), one, five]
+    here = sail(agent, everything, eta, nu, target, 60, quiet=True, description="test", jobs=1)
+    pooled = sail(agent, everything, eta, nu, target, 60, quiet=True, description="test", jobs=2)
+    alone = sail(agent, [one], eta, nu, target, 60, quiet=True, description="test", jobs=1)
+    pd.testing.assert_frame_equal(pooled, here)
+    pd.testing.assert_frame_equal(alone, here[here["configuration"] == "lmt:f3"].reset_index(drop=True))
+    assert list(here["episode"]) == list(range(10)) * 3
+    assert here.groupby("configuration", sort=False)["least_d_obs"].apply(tuple).nunique() == 3  # they differ
 
 
 @pytest.mark.parametrize(("successes", "trials"), [(2, 100), (0, 100), (13, 100), (950, 1000), (7, 7)])

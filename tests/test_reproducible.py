@@ -21,7 +21,7 @@ PIPELINE = (
     ("fit-ort", "--action", "f3", "--max-depth", "1", "--lambdas", "1e-4,1e-3", "--restarts", "2", "--jobs", "1"),
     ("fit-nnrt", "--action", "f3", "--max-depth", "1", "--lambdas", "1e-3", "--inits", "2", "--routing-steps", "5",
      "--max-epochs", "5"),
-    ("evaluate", "--episodes", "4", "--seconds", "30", "--validation-episodes", "3", "--threads", "1"),
+    ("evaluate", "--episodes", "4", "--seconds", "30", "--validation-episodes", "3", "--jobs", "1"),
     ("dagger", "--model", "ort", "--depth", "1", "--iterations", "1", "--episodes", "2", "--seconds", "20",
      "--validation-episodes", "2", "--validation-seconds", "20", "--jobs", "1"),
 )

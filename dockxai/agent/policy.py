@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import threading
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,6 +34,26 @@ ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh}
 
 MIN_BATCH = 256
 """`DockingPolicy.act` pads smaller batches to this many states (see there)."""
+
+SCRATCH_ROWS = 4096
+"""`DockingPolicy.act` writes the layers of batches up to this many states into buffers that each
+thread keeps (fresh arrays of that size cost a large share of a small batch's time); larger
+batches get arrays of their own."""
+
+_scratch = threading.local()
+
+
+def _layer_buffers(rows: int, widths: tuple[int, ...]) -> list[np.ndarray]:
+    """Float32 (rows, width) arrays, one per layer width: views of this thread's buffers when
+    `rows` <= SCRATCH_ROWS, else new arrays."""
+    if rows > SCRATCH_ROWS:
+        return [np.empty((rows, width), dtype=np.float32) for width in widths]
+    kept = getattr(_scratch, "buffers", None)
+    if kept is None:
+        kept = _scratch.buffers = {}
+    if widths not in kept:
+        kept[widths] = [np.empty((SCRATCH_ROWS, width), dtype=np.float32) for width in widths]
+    return [buffer[:rows] for buffer in kept[widths]]
 
 
 @dataclass(frozen=True)
@@ -81,11 +102,15 @@ class DockingPolicy(nn.Module):
         """Deterministic normalized actions (N, 5) for raw states (N, 9), float64.
 
         The network of `forward`, evaluated by numpy's float32 matrix products on views of the
-        weights: batched rollouts spend most of their time here, and numpy's BLAS ran this MLP
-        faster than torch's on the CPUs we measured (bench/bench_evaluate.py). The two agree to
-        float32 rounding. A state's action does not depend on the rest of its batch: BLAS rounds
-        the rows of a small product differently, so fewer than `MIN_BATCH` states are padded with
-        zero rows, and a vessel sails the same whether many others share its batch or few.
+        weights, into buffers kept per thread (`SCRATCH_ROWS`): batched rollouts spend most of
+        their time here, and numpy's BLAS ran this MLP faster than torch's on the CPUs we measured
+        (bench/bench_evaluate.py). The two agree to float32 rounding. So does a state's action
+        asked alone, in another batch or on another number of threads: BLAS rounds a row a little
+        differently (about 1e-7) with the size of its product, the row's place in it and the
+        threads that share it. Fewer than `MIN_BATCH` states are padded with zero rows, which keeps
+        a lone vessel's product like a small batch's. The closed loops sail fixed chunks on one
+        thread each (`dockxai.evaluation.closed_loop.sail`), so that their rows do not depend on
+        where they ran.
         """
         states = np.asarray(states, dtype=np.float64)
         n = len(states)
@@ -95,8 +120,9 @@ class DockingPolicy(nn.Module):
         mean, std = self.observation_mean.numpy(), self.observation_std.numpy()
         hidden = np.clip((states - mean) / std, -clip, clip).astype(np.float32)
         layers = [module for module in self.mean_network if isinstance(module, nn.Linear)]
-        for k, layer in enumerate(layers):
-            hidden = hidden @ layer.weight.detach().numpy().T
+        buffers = _layer_buffers(len(states), tuple(layer.out_features for layer in layers))
+        for k, (layer, out) in enumerate(zip(layers, buffers)):
+            hidden = np.matmul(hidden, layer.weight.detach().numpy().T, out=out)
             hidden += layer.bias.detach().numpy()
             if k < len(layers) - 1:
                 if self.architecture.activation == "relu":

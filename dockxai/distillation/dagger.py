@@ -34,7 +34,8 @@ every iteration, `dagger(..., resume=state)` continues from it.
 `dagger(..., task_map=...)` and `Learner(task_map=...)` take a parallel map (`TaskMap`, e.g. one
 that runs its tasks on a Dask cluster): the models of an iteration are then fitted as one task
 each, and the closed-loop validation rolls out in tasks of `EPISODES_PER_TASK` starts (when the
-environment can `split` its starts), with the same results. The mixture rollouts stay in this
+environment can `split` its starts; without a map, the same chunks roll out here), with the same
+results. The mixture rollouts stay in this
 process: one random stream chooses between expert and learner for every vessel at once.
 """
 
@@ -311,19 +312,31 @@ class MixturePolicy:
 
 def closed_loop(environment: Environment, controller: Policy, starts: Any, seconds: int,
                 on_step: Callable[[int], None] | None = None, task_map: TaskMap | None = None) -> dict[str, float]:
-    """Collision and docked counts and rates (Wilson 95 %) and mean time to dock (s) of a rollout;
-    through `task_map` in chunks of `EPISODES_PER_TASK` starts when the environment can `split` them."""
+    """Collision and docked counts and rates (Wilson 95 %) and mean time to dock (s) of a rollout.
+
+    When the environment can `split` the starts, they sail in chunks of `EPISODES_PER_TASK`, one
+    rollout each, here or through `task_map`: the agent's products round a row a little
+    differently with the rows beside it, so the same chunks on both ways give the same counts.
+    """
     split = getattr(environment, "split", None)
-    if task_map is None or split is None:
+    if split is None:
         result = environment.rollout(controller, starts, seconds, record=False, on_step=on_step)
         return outcome_summary(result.collided, result.docked, result.time_to_dock)
     chunks = [(chunk,) for chunk in split(starts, EPISODES_PER_TASK)]
     parts = []
-    for part in task_map(_chunk_outcomes, chunks, shared=(environment, controller, seconds), name="dagger-closed-loop"):
+    running = (task_map or _in_process)(_chunk_outcomes, chunks, shared=(environment, controller, seconds),
+                                        name="dagger-closed-loop")
+    for part in running:
         parts.append(part)
         if on_step is not None:
             on_step(seconds * len(parts) // len(chunks))
     return outcome_summary(*(np.concatenate(column) for column in zip(*parts)))
+
+
+def _in_process(function: Callable[..., Any], arguments: list[tuple[Any, ...]], *, shared: tuple[Any, ...] = (),
+                name: str = "") -> Any:
+    """A `TaskMap` that runs each task here, in order."""
+    return (function(*shared, *a) for a in arguments)
 
 
 def _chunk_outcomes(environment: Environment, controller: Policy, seconds: int,

@@ -69,38 +69,50 @@ def matching(configurations: list[Configuration], patterns: Sequence[str]) -> li
 
 def sail(agent: AgentFile, configurations: list[Configuration], eta: np.ndarray, nu: np.ndarray,
          target: np.ndarray, seconds: int, *, quiet: bool, description: str,
-         task_map: TaskMap | None = None) -> pd.DataFrame:
+         task_map: TaskMap | None = None, jobs: int = 1) -> pd.DataFrame:
     """Run every configuration on the same starts; one row per configuration and start
     (OUTCOME_COLUMNS). Starts are eta, nu (N, 3) towards target (N, 3), for `seconds`.
 
-    Without `task_map`, in one batched rollout here; with one (`dockxai.parallel`), as one
-    task per configuration and chunk of `EPISODES_PER_TASK` starts. Either gives the same rows: a
-    vessel's episode depends on its start and its configuration alone.
+    The work is cut into chunks, each one configuration sailing up to `EPISODES_PER_TASK`
+    consecutive starts in a rollout of its own with one inference thread. The chunks run here, over
+    `jobs` local processes (-1: all cores; 1: in this process), or as tasks of `task_map`
+    (`dockxai.parallel`); every way gives the same rows. Within a rollout the agent's float32
+    products round a row a little differently with the number of rows asked, so a vessel's episode
+    depends on its chunk (its configuration and its neighbouring starts), never on which other
+    configurations are sailed, nor on where or beside what the chunk ran.
     """
     if not configurations:
         return pd.DataFrame({name: pd.Series(dtype=kind) for name, kind in zip(
             OUTCOME_COLUMNS, ("object", "int64", "bool", "bool", "float64", "float64"))})
     episodes = len(eta)
     repeat = len(configurations)
+    starts = [(eta[k:k + EPISODES_PER_TASK], nu[k:k + EPISODES_PER_TASK], target[k:k + EPISODES_PER_TASK])
+              for k in range(0, episodes, EPISODES_PER_TASK)]
+    chunks = [(c, *start) for c in range(repeat) for start in starts]
+    status = f"{repeat} configurations x {episodes} episodes"
     with progress_bar(quiet=quiet) as bar:
-        status = f"{repeat} configurations x {episodes} episodes"
-        if task_map is None:
-            task = bar.add_task(description, total=seconds, status=status)
-            controller = GroupedController(agent.policy.act, configurations, episodes)
-            result = rollout(controller, np.tile(eta, (repeat, 1)), np.tile(nu, (repeat, 1)),
-                             np.tile(target, (repeat, 1)), seconds, record=False,
-                             on_step=lambda k: bar.update(task, completed=k))
-            outcomes = (result.collided, result.docked, result.time_to_dock, result.least_d_obs)
-        else:
-            chunks = [(c, eta[k:k + EPISODES_PER_TASK], nu[k:k + EPISODES_PER_TASK], target[k:k + EPISODES_PER_TASK],
-                       seconds) for c in range(repeat) for k in range(0, episodes, EPISODES_PER_TASK)]
-            task = bar.add_task(description, total=len(chunks), status=f"{status}, {len(chunks)} tasks")
+        if task_map is None and (jobs == 1 or len(chunks) == 1):
+            task = bar.add_task(description, total=len(chunks) * seconds, status=status)
             parts = []
-            for part in task_map(sail_chunk, chunks, shared=(agent.policy, configurations), name="closed-loop"):
+            for done, (c, *start) in enumerate(chunks):
+                parts.append(sail_chunk(agent.policy, configurations[c], *start, seconds,
+                                        on_step=lambda k, done=done: bar.update(task, completed=done * seconds + k)))
+        else:
+            task = bar.add_task(description, total=len(chunks), status=f"{status}, {len(chunks)} tasks")
+            if task_map is None:
+                from dockxai.parallel import Tasks
+
+                # each local task is handed its own configuration: pickling them all for every task costs more
+                running = Tasks(jobs).map(sail_chunk, [(configurations[c], *start, seconds) for c, *start in chunks],
+                                          shared=(agent.policy,), name="closed-loop")
+            else:
+                running = task_map(sail_listed, [(c, *start, seconds) for c, *start in chunks],
+                                   shared=(agent.policy, configurations), name="closed-loop")
+            parts = []
+            for part in running:
                 parts.append(part)
                 bar.advance(task)
-            outcomes = tuple(np.concatenate(column) for column in zip(*parts))
-    collided, docked, time_to_dock, least_d_obs = outcomes
+    collided, docked, time_to_dock, least_d_obs = (np.concatenate(column) for column in zip(*parts))
     return pd.DataFrame({
         "configuration": np.repeat([c.name for c in configurations], episodes).astype(object),
         "episode": np.tile(np.arange(episodes, dtype=np.int64), repeat),
@@ -108,27 +120,34 @@ def sail(agent: AgentFile, configurations: list[Configuration], eta: np.ndarray,
     })
 
 
-EPISODES_PER_TASK = 250
-"""Starts of one configuration that one task of a mapped closed loop sails."""
+EPISODES_PER_TASK = 1000
+"""Starts of one configuration that one chunk of a closed loop sails in one rollout."""
 
 
-def sail_chunk(policy: DockingPolicy, configurations: list[Configuration], index: int, eta: np.ndarray,
-               nu: np.ndarray, target: np.ndarray, seconds: int) -> tuple[np.ndarray, ...]:
-    """One task of a mapped closed loop: configuration `index` sails the starts eta, nu (n, 3)
-    towards target (n, 3) for `seconds`, the agent on one torch thread; returns (collided, docked,
-    time to dock (s), least d_obs (m)), each (n,)."""
+def sail_chunk(policy: DockingPolicy, configuration: Configuration, eta: np.ndarray, nu: np.ndarray,
+               target: np.ndarray, seconds: int, *, on_step=None) -> tuple[np.ndarray, ...]:
+    """One chunk of a closed loop: `configuration` sails the starts eta, nu (n, 3) towards target
+    (n, 3) for `seconds`, the agent on one inference thread; returns (collided, docked, time to dock
+    (s), least d_obs (m)), each (n,)."""
     use_one_thread()
-    controller = GroupedController(policy.act, [configurations[index]], len(eta))
-    result = rollout(controller, eta, nu, target, seconds, record=False)
+    controller = GroupedController(policy.act, [configuration], len(eta))
+    result = rollout(controller, eta, nu, target, seconds, record=False, on_step=on_step)
     return result.collided, result.docked, result.time_to_dock, result.least_d_obs
+
+
+def sail_listed(policy: DockingPolicy, configurations: list[Configuration], index: int, eta: np.ndarray,
+                nu: np.ndarray, target: np.ndarray, seconds: int) -> tuple[np.ndarray, ...]:
+    """`sail_chunk` of `configurations[index]`: the form of a cluster's task, whose configurations
+    are scattered to the workers once."""
+    return sail_chunk(policy, configurations[index], eta, nu, target, seconds)
 
 
 def closed_loop(agent: AgentFile, configurations: list[Configuration], eta: np.ndarray, nu: np.ndarray,
                 target: np.ndarray, seconds: int, *, quiet: bool, description: str,
-                margins: Margins = Margins(), task_map: TaskMap | None = None) -> pd.DataFrame:
+                margins: Margins = Margins(), task_map: TaskMap | None = None, jobs: int = 1) -> pd.DataFrame:
     """`sail` then `summarize`: one row per configuration (CLOSED_LOOP_COLUMNS)."""
     return summarize(sail(agent, configurations, eta, nu, target, seconds, quiet=quiet, description=description,
-                          task_map=task_map), configurations, margins=margins)
+                          task_map=task_map, jobs=jobs), configurations, margins=margins)
 
 
 def shortest_passing(rows: pd.DataFrame) -> tuple[pd.Series | None, pd.Series | None]:

@@ -55,8 +55,9 @@ class Config:
     """Paired test: the lower 95 % bound of (docked rate - the agent's) may be no lower than minus this."""
     search_rounds: int = 4
     """Most rounds of one-action moves in the joint depth search."""
-    threads: int = 2
-    """torch threads for the agent's batched inference."""
+    jobs: int = -1
+    """The closed loops run over this many processes, each with one inference thread; -1: all cores (with
+    --scheduler: the cluster's workers). The tables do not depend on it."""
     only: tuple[str, ...] = ()
     """Comma list of configuration names or patterns, e.g. agent,lmt:all,ort:f3:* (empty: all)."""
     seed: int = 0
@@ -69,7 +70,8 @@ class Config:
         at_least("seconds", self.seconds, 1)
         at_least("validation-episodes", self.validation_episodes, 1)
         at_least("search-rounds", self.search_rounds, 0)
-        at_least("threads", self.threads, 1)
+        if self.jobs != -1 and self.jobs < 1:
+            raise DockxaiError(f"--jobs must be -1 (all cores) or at least 1, got {self.jobs}")
         for name, value in (("collision-margin", self.collision_margin), ("docked-margin", self.docked_margin)):
             if not 0 <= value < 1:
                 raise DockxaiError(f"{flag(name)} must be a fraction in [0, 1), got {value}")
@@ -140,7 +142,7 @@ def run(config: Config, data: DataDir, *, quiet: bool = False, scheduler: str | 
 
 
 def _run(config: Config, data: DataDir, quiet: bool, task_map: TaskMap | None) -> Summary:
-    from dockxai.agent.policy import inference_threads, load_policy
+    from dockxai.agent.policy import load_policy
     from dockxai.evaluation.closed_loop import (
         FIVE_ORTS,
         matching,
@@ -155,7 +157,6 @@ def _run(config: Config, data: DataDir, quiet: bool, task_map: TaskMap | None) -
     from dockxai.simulation.phases import start_region
 
     agent = load_policy(config.agent)
-    inference_threads(config.threads)
     library = ModelLibrary(data)
     episodes = data.episodes.read()
     region = start_region(config.phase)
@@ -176,7 +177,7 @@ def _run(config: Config, data: DataDir, quiet: bool, task_map: TaskMap | None) -
         selected.insert(0, next(c for c in single if c.name == "agent"))  # every row is paired with the agent
     eta, nu, target = region.sample(np.random.default_rng(config.seed), config.episodes)
     outcomes = sail(agent, selected, eta, nu, target, config.seconds, quiet=quiet, description="closed loop",
-                    task_map=task_map)
+                    task_map=task_map, jobs=config.jobs)
     results = summarize(outcomes, selected, margins=config.margins)
     pooled = {name: c for name, c in (("ort-five", five), ("sr-best", formulas)) if c is not None}
     offline = offline_metrics(library, episodes, pooled)
@@ -240,7 +241,7 @@ def _choose_five(config: Config, library, agent, region, quiet: bool, task_map: 
     singles = [Configuration("agent")] + [Configuration(f"ort:{a}:{d}", {a: library.get("ort", a, d)})
                                           for a in ACTION_COLUMNS for d in fitted[a]]
     outcomes = sail(agent, singles, eta, nu, target, config.seconds, quiet=quiet,
-                    description="validation: single ORTs", task_map=task_map)
+                    description="validation: single ORTs", task_map=task_map, jobs=config.jobs)
     reference = outcome_of(outcomes, "agent")
     by_action = {a: {d: outcome_of(outcomes, f"ort:{a}:{d}") for d in fitted[a]} for a in ACTION_COLUMNS}
     start = choose_single_depths(by_action, reference, config.margins)
@@ -249,7 +250,8 @@ def _choose_five(config: Config, library, agent, region, quiet: bool, task_map: 
     def sail_sets(sets: list[dict[str, int]]) -> list:
         configurations = [depth_set(library, s, f"set {i}") for i, s in enumerate(sets)]
         sailed = sail(agent, configurations, eta, nu, target, config.seconds, quiet=quiet,
-                      description=f"validation: joint depths, step {next(rounds)}", task_map=task_map)
+                      description=f"validation: joint depths, step {next(rounds)}", task_map=task_map,
+                      jobs=config.jobs)
         return [outcome_of(sailed, c.name) for c in configurations]
 
     choice = search_joint_depths(start, fitted, sail_sets, reference, margins=config.margins,

@@ -58,9 +58,14 @@ class Config:
     f3=sr:14 (longest formula of at most 14 nodes), all=sr:best."""
     seed: int = 0
     """Seed of the random starts."""
+    jobs: int = -1
+    """--episodes runs over this many processes, each with one inference thread; -1: all cores (with --scheduler:
+    the cluster's workers). The table does not depend on it."""
 
     def __post_init__(self) -> None:
         check_agent(self.agent)
+        if self.jobs != -1 and self.jobs < 1:
+            raise DockxaiError(f"--jobs must be -1 (all cores) or at least 1, got {self.jobs}")
         at_least("seconds", self.seconds, 1)
         if self.episodes is not None:
             at_least("episodes", self.episodes, 1)
@@ -218,7 +223,7 @@ def _many(config: Config, data: DataDir, agent: AgentFile, groups: list[Configur
 
     eta, nu, target = start_region(config.phase).sample(np.random.default_rng(config.seed), config.episodes)
     label = groups[0].name
-    outcomes = sail(agent, groups, eta, nu, target, config.seconds, quiet=quiet, task_map=task_map,
+    outcomes = sail(agent, groups, eta, nu, target, config.seconds, quiet=quiet, task_map=task_map, jobs=config.jobs,
                     description=f"{config.episodes} episodes: {label}" + (" and the agent" if len(groups) > 1 else ""))
     n = config.episodes
     mine = outcomes.iloc[:n]
