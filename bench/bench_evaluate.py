@@ -138,6 +138,8 @@ def main() -> None:
     groups, episodes = singles + singles[:3], options.episodes
     eta, nu, target = start_region("LP4").sample(np.random.default_rng(0), episodes)
     steps = len(groups) * episodes * seconds
+    # starts the worker processes (and loads their compiled simulator), as evaluate's validation does before its main run
+    sail(agent, groups, eta[:4], nu[:4], target[:4], 2, quiet=True, description="warm-up", jobs=options.jobs)
     started = time.perf_counter()
     sail(agent, groups, eta, nu, target, seconds, quiet=True, description="bench", jobs=options.jobs)
     chunked = steps / (time.perf_counter() - started)
