@@ -35,8 +35,8 @@ every iteration, `dagger(..., resume=state)` continues from it.
 that runs its tasks on a Dask cluster): the models of an iteration are then fitted as one task
 each, and the closed-loop validation rolls out in tasks of `EPISODES_PER_TASK` starts (when the
 environment can `split` its starts; without a map, the same chunks roll out here), with the same
-results. The mixture rollouts stay in this
-process: one random stream chooses between expert and learner for every vessel at once.
+results. The mixture rollouts stay in this process: one random stream chooses between expert and
+learner for every vessel at once.
 """
 
 from __future__ import annotations
@@ -324,19 +324,16 @@ def closed_loop(environment: Environment, controller: Policy, starts: Any, secon
         return outcome_summary(result.collided, result.docked, result.time_to_dock)
     chunks = [(chunk,) for chunk in split(starts, EPISODES_PER_TASK)]
     parts = []
-    running = (task_map or _in_process)(_chunk_outcomes, chunks, shared=(environment, controller, seconds),
-                                        name="dagger-closed-loop")
+    if task_map is None:
+        from dockxai.parallel import Tasks
+
+        task_map = Tasks().map  # one process: the chunks roll out here, in order
+    running = task_map(_chunk_outcomes, chunks, shared=(environment, controller, seconds), name="dagger-closed-loop")
     for part in running:
         parts.append(part)
         if on_step is not None:
             on_step(seconds * len(parts) // len(chunks))
     return outcome_summary(*(np.concatenate(column) for column in zip(*parts)))
-
-
-def _in_process(function: Callable[..., Any], arguments: list[tuple[Any, ...]], *, shared: tuple[Any, ...] = (),
-                name: str = "") -> Any:
-    """A `TaskMap` that runs each task here, in order."""
-    return (function(*shared, *a) for a in arguments)
 
 
 def _chunk_outcomes(environment: Environment, controller: Policy, seconds: int,

@@ -29,6 +29,12 @@ def between(name: str, value: int, low: int, high: int, why: str = "") -> None:
         raise DockxaiError(f"{flag(name)} must be between {low} and {high}, got {value}{f' ({why})' if why else ''}")
 
 
+def check_jobs(jobs: int) -> None:
+    """DockxaiError unless `jobs` (a `--jobs` value) is -1 (all cores) or at least 1."""
+    if jobs != -1 and jobs < 1:
+        raise DockxaiError(f"--jobs must be -1 (all cores) or at least 1, got {jobs}")
+
+
 def one_of(name: str, value: str, choices: Sequence[str]) -> None:
     """DockxaiError unless `value` is one of `choices`."""
     if value not in choices:

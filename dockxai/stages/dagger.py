@@ -48,7 +48,7 @@ from dockxai.layout import DAGGER_KINDS, DataDir
 from dockxai.memory import EPISODE_ROW, FIT_ROW, RECORDED_VESSEL_SECOND, SAILING_VESSEL, Footprint, require
 from dockxai.progress import progress_bar
 from dockxai.stages import fit_lmt, fit_ort
-from dockxai.stages._config import at_least, between, check_agent, check_penalties, check_phase, one_of
+from dockxai.stages._config import at_least, between, check_agent, check_jobs, check_penalties, check_phase, one_of
 from dockxai.stages._output import Output, ResultTable, rate, seconds
 from dockxai.storage import atomic_path, file_hash, provenance
 
@@ -120,8 +120,7 @@ class Config:
         at_least("validation_episodes", self.validation_episodes, 1)
         check_penalties("regression_lambda", (self.regression_lambda,))
         at_least("restarts", self.restarts, 1)
-        if self.jobs != -1 and self.jobs < 1:
-            raise DockxaiError(f"--jobs must be -1 (all cores) or at least 1, got {self.jobs}")
+        check_jobs(self.jobs)
         check_phase(self.phase)
         if self.seed < 0:
             raise DockxaiError(f"--seed must be at least 0, got {self.seed}")

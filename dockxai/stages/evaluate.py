@@ -29,7 +29,7 @@ import pandas as pd
 from dockxai import ACTION_COLUMNS
 from dockxai.errors import DockxaiError
 from dockxai.layout import DataDir
-from dockxai.stages._config import at_least, check_agent, check_phase, flag
+from dockxai.stages._config import at_least, check_agent, check_jobs, check_phase, flag
 from dockxai.stages._output import Output, ResultTable, difference, rate, seconds
 from dockxai.storage import provenance
 
@@ -70,8 +70,7 @@ class Config:
         at_least("seconds", self.seconds, 1)
         at_least("validation-episodes", self.validation_episodes, 1)
         at_least("search-rounds", self.search_rounds, 0)
-        if self.jobs != -1 and self.jobs < 1:
-            raise DockxaiError(f"--jobs must be -1 (all cores) or at least 1, got {self.jobs}")
+        check_jobs(self.jobs)
         for name, value in (("collision-margin", self.collision_margin), ("docked-margin", self.docked_margin)):
             if not 0 <= value < 1:
                 raise DockxaiError(f"{flag(name)} must be a fraction in [0, 1), got {value}")

@@ -26,11 +26,10 @@ from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 
-from dockxai.errors import DockxaiError
 from dockxai.layout import EPISODES_TABLES, ORT_KINDS, DataDir
 from dockxai.memory import fit_footprint, require
 from dockxai.progress import progress_bar
-from dockxai.stages._config import at_least, between, check_penalties, one_of
+from dockxai.stages._config import at_least, between, check_jobs, check_penalties, one_of
 from dockxai.stages._fitting import ActionSplits, best_fit, check_action, save_depth_model, split_scores
 from dockxai.stages._output import Output, ResultTable
 from dockxai.storage import file_hash, provenance
@@ -83,8 +82,7 @@ class Config:
         check_penalties("lambdas", self.lambdas)
         at_least("restarts", self.restarts, 1)
         at_least("deep_restarts", self.deep_restarts, 1)
-        if self.jobs != -1 and self.jobs < 1:
-            raise DockxaiError(f"--jobs must be -1 (all cores) or at least 1, got {self.jobs}")
+        check_jobs(self.jobs)
         at_least("min_samples_leaf", self.min_samples_leaf, 1)
         at_least("max_bins", self.max_bins, 2)
 

@@ -21,7 +21,7 @@ import pandas as pd
 from dockxai.errors import DockxaiError
 from dockxai.layout import DataDir
 from dockxai.progress import progress_bar
-from dockxai.stages._config import at_least, between
+from dockxai.stages._config import at_least, between, check_jobs
 from dockxai.stages._fitting import ActionSplits, check_action
 from dockxai.stages._output import Output, ResultTable
 from dockxai.storage import provenance
@@ -56,8 +56,7 @@ class Config:
             raise DockxaiError(f"--evaluations must be at least the population ({self.population_size}), "
                                f"got {self.evaluations}: the first generation alone evaluates every member")
         at_least("max_samples", self.max_samples, 2)
-        if self.jobs != -1 and self.jobs < 1:
-            raise DockxaiError(f"--jobs must be -1 (all cores) or at least 1, got {self.jobs}")
+        check_jobs(self.jobs)
 
     @property
     def actions(self) -> tuple[str, ...]:

@@ -23,7 +23,7 @@ from dockxai.errors import DockxaiError
 from dockxai.layout import MODEL_KINDS, DataDir
 from dockxai.memory import RECORDED_VESSEL_SECOND, Footprint, require, rollout_footprint
 from dockxai.progress import progress_bar
-from dockxai.stages._config import at_least, check_agent, check_phase
+from dockxai.stages._config import at_least, check_agent, check_jobs, check_phase
 from dockxai.stages._output import Output, ResultTable, difference, rate, seconds
 from dockxai.storage import provenance
 
@@ -64,8 +64,7 @@ class Config:
 
     def __post_init__(self) -> None:
         check_agent(self.agent)
-        if self.jobs != -1 and self.jobs < 1:
-            raise DockxaiError(f"--jobs must be -1 (all cores) or at least 1, got {self.jobs}")
+        check_jobs(self.jobs)
         at_least("seconds", self.seconds, 1)
         if self.episodes is not None:
             at_least("episodes", self.episodes, 1)
