@@ -6,6 +6,8 @@ shape), action f3:
 1. the real stage `fit-ort --action f3 --max-depth 10 --jobs 2` timed (target <= 180 s on 2
    cores), and per depth its chosen tree's test R^2 beside the two peers of that depth, fitted on
    the same training rows (min 20 rows per leaf, 64 bins, one thread each), with their fit times;
+   every R^2 twice, of the leaf models and of their predictions clipped to the training range of
+   the action (the ORT predicts the latter, `bound_predictions`);
 2. at depths 1..4 and one lambda, the binned search (`exact_depth=0`, the default beyond depth 1),
    the binned one whose split thresholds are then refined exactly (`refine_thresholds=True`), the
    exact one (`exact_depth=1`, the default at depth 1) and the exact one from the depth-2
@@ -74,17 +76,18 @@ def lightgbm_tree(depth: int, min_samples_leaf: int) -> lightgbm.LGBMRegressor:
                                   n_jobs=1, verbose=-1, random_state=0)
 
 
-def timed_test_r2(model, X, y, X_test, y_test) -> tuple[float, float]:
-    """(fit seconds, test R^2)."""
+def timed_test_r2(model, X, y, X_test, y_test) -> tuple[float, str]:
+    """(fit seconds, "test R^2 / with predictions clipped to the training range of y", as the ORT clips)."""
     started = time.perf_counter()
     model.fit(X, y)
-    return time.perf_counter() - started, r2_score(y_test, model.predict(X_test))
+    seconds, prediction = time.perf_counter() - started, model.predict(X_test)
+    return seconds, f"{r2_score(y_test, prediction):.4f}/{r2_score(y_test, np.clip(prediction, y.min(), y.max())):.4f}"
 
 
 def peers_row(depth: int, min_leaf: int, X, y, X_test, y_test) -> str:
     cart_seconds, cart_r2 = timed_test_r2(CartLeastSquares(depth, min_leaf), X, y, X_test, y_test)
     gbm_seconds, gbm_r2 = timed_test_r2(lightgbm_tree(depth, min_leaf), X, y, X_test, y_test)
-    return f"{cart_r2:>9.4f} {cart_seconds:>6.2f} | {gbm_r2:>9.4f} {gbm_seconds:>6.2f}"
+    return f"{cart_r2:>13} {cart_seconds:>6.2f} | {gbm_r2:>13} {gbm_seconds:>6.2f}"
 
 
 def docking(quick: bool) -> None:
@@ -104,12 +107,14 @@ def docking(quick: bool) -> None:
         log = fit_ort.run(config, DataDir(data_dir), quiet=True).logs[ACTION]
         total = time.perf_counter() - started
 
-    print(f"\n{'depth':>5} {'ORT R2':>8} {'lambda':>7} {'won':>4} {'leaves':>6} {'fit s':>6} | {'CART+LS R2':>9} {'s':>6} | "
-          f"{'LightGBM R2':>9} {'s':>6}   (test R^2; ORT fit s: all lambdas, summed over workers; LightGBM's "
-          "linear leaves read only the features split on along their path)")
+    print(f"\n{'depth':>5} {'ORT R2':>13} {'lambda':>7} {'won':>4} {'leaves':>6} {'fit s':>6} | {'CART+LS R2':>13} "
+          f"{'s':>6} | {'LightGBM R2':>13} {'s':>6}   (test R^2 unclipped/clipped to the training range of {ACTION}, as "
+          "the ORT predicts; ORT fit s: all lambdas, summed over workers; LightGBM's linear leaves read only the "
+          "features split on along their path)")
     for depth, rows in log.groupby("depth"):
         best = rows[rows["chosen"]].iloc[0]
-        print(f"{depth:>5} {best['test_r2']:>8.4f} {best['regression_lambda']:>7g} "
+        ort_r2 = f"{best['test_r2_unbounded']:.4f}/{best['test_r2']:.4f}"
+        print(f"{depth:>5} {ort_r2:>13} {best['regression_lambda']:>7g} "
               f"{best['winning_restart'] + 1:>2}/{best['restarts']:<1} {best['n_leaves']:>6} "
               f"{rows['fit_seconds'].sum():>6.1f} | {peers_row(depth, MIN_SAMPLES_LEAF, X, y, X_test, y_test)}",
               flush=True)
@@ -147,8 +152,8 @@ def yacht(path: Path) -> None:
     min_leaf = 10
     print(f"\nyacht data: {len(y)} rows, train {len(train)}, validation {len(validation)}, test {len(test)}; "
           f"min {min_leaf} rows per leaf")
-    print(f"{'depth':>5} {'ORT R2':>8} {'lambda':>7} {'leaves':>6} {'fit s':>6} | {'CART+LS R2':>9} {'s':>6} | "
-          f"{'LightGBM R2':>9} {'s':>6}   (test R^2)")
+    print(f"{'depth':>5} {'ORT R2':>13} {'lambda':>7} {'leaves':>6} {'fit s':>6} | {'CART+LS R2':>13} {'s':>6} | "
+          f"{'LightGBM R2':>13} {'s':>6}   (test R^2 unclipped/clipped to the training range)")
     for depth in range(1, 5):
         fits, seconds = [], 0.0
         for regression_lambda in fit_ort.Config.lambdas:
@@ -159,7 +164,8 @@ def yacht(path: Path) -> None:
             seconds += time.perf_counter() - started
             fits.append((model.score(X[validation], y[validation]), regression_lambda, model))
         _, regression_lambda, model = max(fits, key=lambda fit: fit[0])
-        print(f"{depth:>5} {model.score(X[test], y[test]):>8.4f} {regression_lambda:>7g} {model.tree_.n_leaves:>6} "
+        ort_r2 = f"{r2_score(y[test], model.raw_tree().predict(X[test])[:, 0]):.4f}/{model.score(X[test], y[test]):.4f}"
+        print(f"{depth:>5} {ort_r2:>13} {regression_lambda:>7g} {model.tree_.n_leaves:>6} "
               f"{seconds:>6.1f} | {peers_row(depth, min_leaf, X[train], y[train], X[test], y[test])}", flush=True)
 
 

@@ -327,6 +327,7 @@ def evaluate_command(
     seconds: int = option(evaluate.Config, "seconds"),
     phase: str = option(evaluate.Config, "phase"),
     validation_episodes: int = option(evaluate.Config, "validation_episodes"),
+    confirmation_episodes: int = option(evaluate.Config, "confirmation_episodes"),
     collision_margin: float = option(evaluate.Config, "collision_margin"),
     docked_margin: float = option(evaluate.Config, "docked_margin"),
     search_rounds: int = option(evaluate.Config, "search_rounds"),
@@ -338,8 +339,9 @@ def evaluate_command(
     five ORTs' depths jointly on validation starts; trace the Table 4.1 scenario."""
     options = settings(context)
     config = evaluate.Config(episodes=episodes, seconds=seconds, phase=phase.upper(),
-                             validation_episodes=validation_episodes, collision_margin=collision_margin,
-                             docked_margin=docked_margin, search_rounds=search_rounds, jobs=jobs,
+                             validation_episodes=validation_episodes, confirmation_episodes=confirmation_episodes,
+                             collision_margin=collision_margin, docked_margin=docked_margin,
+                             search_rounds=search_rounds, jobs=jobs,
                              only=parse_names(only), seed=options.seed, agent=agent)
     run_stage(context, "evaluate", config,
               lambda: evaluate.run(config, options.data, quiet=options.quiet, scheduler=options.scheduler))

@@ -195,6 +195,8 @@ _ORT_LOG_COLUMNS = (
     column("winning_restart", "int", "the restart the tree comes from (0: the plain greedy start)"),
     column("n_leaves", "int", "leaves of the tree"),
     column("training_objective", "float", "objective on the training split"), *_SCORES,
+    column("test_r2_unbounded", "float", "test R^2 of the same tree without the clip of its predictions to the "
+           "training range of the action (as the thesis' trees predicted)"),
     column("fit_seconds", "float", "time of the fit (s)"),
     column("chosen", "bool", "best validation R^2 of its depth"),
 )
@@ -396,24 +398,29 @@ TABLES: dict[str, TableSpec] = {
     "chosen_depths": TableSpec(
         "evaluation/chosen_depths.parquet", "dockxai evaluate",
         "Per action, the ORT depth of the five-tree controller, chosen on validation starts: the shallowest depth whose "
-        "single replacement passes the paired test (`single_depth`), then one-action moves until the five pass together.",
+        "single replacement passes the paired test (`single_depth`), then one-action moves until the five pass together; "
+        "the set must then pass on confirmation starts too, else the shallowest uniform depth that passes there is taken.",
         (column("action", "str", "action"), column("depth", "int", "chosen depth for the five-tree controller"),
          column("single_depth", "int", "the per-action start of the joint search"),
          Columns(("single_collision_rate", "single_docked_rate"), "float",
                  "rates of that depth replacing its action alone, on the validation starts"),
-         column("joint_passed", "bool", "the chosen five passed the paired test on the validation starts"),
+         column("joint_passed", "bool", "the chosen five passed the paired test on the confirmation starts"),
          column("validation_episodes", "int", "validation starts sailed"),
          column("fitted_depths", "str", "comma list of the fitted depths")),
     ),
     "depth_search": TableSpec(
         "evaluation/depth_search.parquet", "dockxai evaluate",
         "Every five-ORT depth set sailed by the joint depth search on the validation starts: round 0 is the "
-        "per-action start, each later round tries every one-action move and accepts the best if it improves.",
-        (column("round", "int", "search round"), column("action", "str", "the action moved (empty in round 0)"),
-         column("depth", "int", "its new depth (-1 in round 0)"),
+        "per-action start, each later round tries every one-action move and accepts the best if it improves; the "
+        "last round's rows (action `confirm`) are the confirmation starts: the searched set, and the uniform depths "
+        "if it failed there, the chosen one `accepted`.",
+        (column("round", "int", "search round"),
+         column("action", "str", "the action moved (empty in round 0; `confirm` on the confirmation starts)"),
+         column("depth", "int", "its new depth (-1 in round 0 and on the confirmation starts)"),
          Columns(tuple(f"depth_{a}" for a in ACTION_COLUMNS), "int", "the depth of each action's tree in the set",
                  "depth_f1 ... depth_a2"),
-         column("episodes", "int", "validation starts"), Columns(("collisions", "dockings"), "int", "episodes"),
+         column("episodes", "int", "validation (or confirmation) starts"),
+         Columns(("collisions", "dockings"), "int", "episodes"),
          Columns(("collision_diff", "collision_diff_low", "collision_diff_high", "docked_diff", "docked_diff_low",
                   "docked_diff_high"), "float", "paired differences to the agent with 95 % intervals",
                  "collision_diff, _low, _high, docked_diff, _low, _high"),

@@ -9,6 +9,7 @@ from dockxai.evaluation.depth_choice import (
     Margins,
     Outcome,
     choose_single_depths,
+    confirm_choice,
     paired_verdict,
     search_joint_depths,
 )
@@ -96,3 +97,47 @@ def test_the_verdict_uses_both_margins():
     assert verdict["collision_diff"] == 0 and not verdict["passes"]
     assert paired_verdict(lazy, AGENT, Margins(docked=0.2))["passes"]
     assert verdict["docked_diff"] == pytest.approx(lazy.dockings / 2000 - AGENT.dockings / 2000)
+
+
+class Confirmation:
+    """Confirmation starts: the searched set's collision rate there, uniform sets by `uniform(d)`."""
+
+    def __init__(self, searched_rate: float, uniform, searched: dict[str, int]) -> None:
+        self.searched_rate, self.uniform, self.searched, self.sailed = searched_rate, uniform, searched, []
+
+    def __call__(self, sets):
+        self.sailed.append(sets)
+        rates = [self.searched_rate if s == self.searched else self.uniform(next(iter(s.values()))) for s in sets]
+        return AGENT, [outcome(r) for r in rates]
+
+
+def searched_choice(depths):
+    catalogue = Catalogue({})
+    return search_joint_depths(depths, dict.fromkeys(ACTIONS, DEPTHS), catalogue, AGENT)
+
+
+def test_a_set_that_passes_on_the_confirmation_starts_is_kept_without_sailing_uniform_sets():
+    depths = {**dict.fromkeys(ACTIONS, 3), "f3": 5}
+    confirmation = Confirmation(0.01, lambda d: 0.3, depths)
+    choice = confirm_choice(searched_choice(depths), confirmation, DEPTHS)
+    assert choice.passed and choice.depths == depths and confirmation.sailed == [[depths]]
+    last = choice.steps.iloc[-1]
+    assert last["action"] == "confirm" and last["accepted"] and last["episodes"] == len(COLLIDE)
+
+
+def test_a_set_that_fails_confirmation_gives_way_to_the_shallowest_passing_uniform_depth():
+    depths = {**dict.fromkeys(ACTIONS, 3), "f3": 5}
+    # uniform depths 1-4 fail, 5 and deeper pass: depth 5 is chosen, not a deeper one
+    confirmation = Confirmation(0.08, lambda d: 0.01 if d >= 5 else 0.2, depths)
+    choice = confirm_choice(searched_choice(depths), confirmation, DEPTHS)
+    assert choice.passed and choice.depths == dict.fromkeys(ACTIONS, 5)
+    confirm = choice.steps[choice.steps["action"] == "confirm"]
+    assert len(confirm) == 1 + len(DEPTHS) and confirm["accepted"].sum() == 1
+    assert not confirm.iloc[0]["passes"] and confirm.loc[confirm["accepted"], "depth_f2"].item() == 5
+
+
+def test_when_nothing_passes_confirmation_the_best_set_is_kept_and_said_to_fail():
+    depths = dict.fromkeys(ACTIONS, 4)
+    confirmation = Confirmation(0.06, lambda d: 0.05 + 0.01 * abs(d - 6), depths)
+    choice = confirm_choice(searched_choice(depths), confirmation, DEPTHS)
+    assert not choice.passed and choice.depths == dict.fromkeys(ACTIONS, 6)  # fewest collisions of all

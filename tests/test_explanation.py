@@ -103,7 +103,8 @@ def test_linear_leaf_contributions_and_intercept_sum_to_the_prediction(models, d
             assert [t.coefficient for t in action.leaf.terms] == tree.coef[leaf, k].tolist()
             assert [t.value for t in action.leaf.terms] == pytest.approx(tree.coef[leaf, k] * state, rel=1e-15)
             assert action.leaf.total == pytest.approx(action.prediction, abs=1e-9)
-            assert action.prediction == pytest.approx(expected[i, k], abs=1e-9)
+            # the leaf's line; the estimator's predict (an ORT clips to its training targets) is what is applied
+            assert action.applied == pytest.approx(np.clip(expected[i, k], -1, 1), abs=1e-9)
 
 
 @pytest.mark.parametrize("label", ["lmt", "ort"])
@@ -213,8 +214,10 @@ def test_nnrt_gradient_importance_is_the_leaf_formulas_slope(models, data):
 @pytest.mark.parametrize("label", ["lmt", "ort", "nnrt1", "nnrt2"])
 def test_shapley_values_sum_to_prediction_minus_mean_background_prediction(models, data, label):
     model, states, background = models[label], data[2], data[3]
-    base = own_predictions(model, background).mean(axis=0)
-    predictions = own_predictions(model, states)
+    # the values share out what the model says before any clip: a linear-leaf tree's leaf lines
+    output = raw_tree(model).predict if label in ("lmt", "ort") else (lambda X: own_predictions(model, X))
+    base = output(background).mean(axis=0)
+    predictions = output(states)
     for i, state in enumerate(states[:4]):
         for k, action in enumerate(explain_state(model, state, background=background).actions):
             s = action.shapley

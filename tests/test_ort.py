@@ -293,3 +293,83 @@ def test_validation_arguments_are_checked():
 @parametrize_with_checks([OptimalTreeRegressor(max_depth=2, min_samples_leaf=2, n_restarts=1, random_state=0)])
 def test_scikit_learn_estimator_checks(estimator, check):
     check(estimator)
+
+
+def saturated_data(seed, n=2000):
+    """A target that sits at its bounds over wide regions, as an agent's saturated thrust does."""
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(-1, 1, (n, 3))
+    return X, np.clip(3 * X[:, 0] + np.where(X[:, 1] > 0, X[:, 2], -X[:, 2]) + 0.05 * rng.normal(size=n), -1, 1)
+
+
+def test_predictions_are_clipped_to_the_training_targets_and_err_no_more_than_the_leaf_lines():
+    X, y = saturated_data(20)
+    X_test, y_test = saturated_data(21)
+    settings = dict(max_depth=2, cp=0.0, n_restarts=2, random_state=0)
+    bounded = OptimalTreeRegressor(**settings).fit(X, y)
+    lines = OptimalTreeRegressor(bound_predictions=False, **settings).fit(X, y)
+    assert bounded.tree_.to_dict() == lines.tree_.to_dict()  # at a fixed cp the clip does not change the search
+    np.testing.assert_array_equal(bounded.output_bounds_, [y.min(), y.max()])
+    assert lines.output_bounds_ is None
+    raw = lines.predict(X_test)
+    assert (raw > y.max()).mean() > 0.05 and (raw < y.min()).mean() > 0.05  # the leaf lines overshoot
+    np.testing.assert_array_equal(bounded.predict(X_test), np.clip(raw, y.min(), y.max()))
+    inside = (y_test >= y.min()) & (y_test <= y.max())
+    assert np.all(np.abs(bounded.predict(X_test) - y_test)[inside] <= np.abs(raw - y_test)[inside])
+    assert bounded.score(X_test, y_test) > lines.score(X_test, y_test) + 0.01
+
+
+def test_validation_scores_that_tune_cp_are_those_of_the_clipped_predictions():
+    from dockxai.trees.ort.kernels import _path_sse
+
+    rng = np.random.default_rng(22)
+    Xs, y = rng.normal(size=(300, 2)), rng.uniform(-1, 1, 300)
+    Xr = np.argsort(np.argsort(Xs, axis=0), axis=0).astype(np.int32)
+    left, right = np.array([1, LEAF, LEAF]), np.array([2, LEAF, LEAF])
+    feature, cut = np.array([0, LEAF, LEAF]), np.array([149, 0, 0])
+    intercept, coef = np.array([0.1, -0.3, 0.4]), np.array([[0.5, 0.2], [1.5, -0.4], [0.9, 0.8]])
+    for low, high in ((-np.inf, np.inf), (-0.5, 0.6)):
+        sse = np.zeros(3)
+        _path_sse(0, left, right, feature, cut, intercept, coef, Xs, y, Xr, low, high, sse)
+        prediction = np.clip(intercept + Xs @ coef.T, low, high)  # (n, node): each node's model at each row
+        goes_left = Xr[:, 0] <= 149
+        expected = [np.sum((y - prediction[:, 0]) ** 2), np.sum((y - prediction[:, 1])[goes_left] ** 2),
+                    np.sum((y - prediction[:, 2])[~goes_left] ** 2)]
+        np.testing.assert_allclose(sse, expected, rtol=1e-12)
+
+
+def test_bounds_are_saved_and_files_without_them_predict_unbounded(tmp_path):
+    X, y = saturated_data(23, n=600)
+    model = OptimalTreeRegressor(max_depth=2, cp=1e-3, n_restarts=1, random_state=0).fit(X, y)
+    loaded = load_model(save_model(model, tmp_path / "ort.json", provenance={"stage": "test"}))
+    np.testing.assert_array_equal(loaded.output_bounds_, model.output_bounds_)
+    np.testing.assert_array_equal(loaded.predict(X), model.predict(X))
+    assert "is clipped to [-1, 1], its training range" in export_text(model)
+    older = model.to_payload()
+    del older["output_bounds"], older["params"]["bound_predictions"]  # as written before the clip existed
+    old = OptimalTreeRegressor.from_payload(older)
+    assert old.bound_predictions is False and old.output_bounds_ is None
+    np.testing.assert_array_equal(old.predict(X), model.raw_tree().predict(X)[:, 0])
+    assert "clipped" not in export_text(old)
+    for bounds in (["low", 1.0], [1.0, -1.0], [0.0], None):
+        with pytest.raises(ValueError, match="output_bounds"):
+            OptimalTreeRegressor.from_payload({**model.to_payload(), "output_bounds": bounds})
+
+
+def test_controllers_apply_the_clip_of_an_ort():
+    from dockxai.distillation.dagger import ModelController
+    from dockxai.evaluation.models import ActionModel
+
+    X, y = saturated_data(24, n=800)
+    y = 0.5 * y  # targets within [-0.5, 0.5]: the ORT's clip is tighter than the simulator's
+    X9 = np.column_stack([X, np.zeros((len(X), 6))])
+    model = OptimalTreeRegressor(max_depth=2, cp=0.0, n_restarts=1, random_state=0).fit(X9, y)
+    assert np.abs(model.raw_tree().predict(X9)).max() > 0.55
+    np.testing.assert_array_equal(ActionModel(None, "f3", model).predict(X9), model.predict(X9))
+    np.testing.assert_array_equal(ModelController({"f3": model}, [f"s{j}" for j in range(9)], ["f3"])(X9)[:, 0],
+                                  model.predict(X9))
+    from dockxai.explanation import explain_state
+
+    state = X9[np.argmax(model.raw_tree().predict(X9)[:, 0])]  # where the leaf line runs furthest past the targets
+    explained = explain_state(model, state, actions=["f3"]).actions[0]
+    assert explained.prediction > model.output_bounds_[1] and explained.applied == model.predict(state[None])[0]

@@ -214,7 +214,12 @@ def test_explorer_lists_every_tree_as_the_model_files_hold_it(tiny_study):
     assert data["explorer"]["order"] == [r.label for r in refs]
     assert {"lmt", "ort:f3:1", "ort:a2:2"} <= set(data["explorer"]["order"])
     for ref in refs:
-        tree, shown = load_model(ref.path).raw_tree(), data["trees"][ref.label]
+        model = load_model(ref.path)
+        tree, shown = model.raw_tree(), data["trees"][ref.label]
+        bounds = getattr(model, "output_bounds_", None)  # an ORT's clip to its training targets; the LMT has none
+        assert (shown["bounds"] is None) == (bounds is None) and (bounds is None) == (ref.kind == "lmt")
+        if bounds is not None:
+            np.testing.assert_allclose(shown["bounds"], bounds, rtol=1e-5)
         np.testing.assert_array_equal(shown["left"], tree.children_left)
         np.testing.assert_array_equal(shown["feature"], tree.feature)
         np.testing.assert_array_equal(shown["samples"], tree.n_node_samples)
@@ -248,7 +253,8 @@ def test_each_scenario_shows_the_leaf_that_gave_the_action(tiny_study):
             shown, column = data["trees"][driven["tree"]], driven["output"]
             assert driven["leaf"] == [_route(shown, state) for state in states], (name, action)
             model = np.array([shown["model"][leaf][column] for leaf in driven["leaf"]])
-            normalized = np.clip(model[:, 0] + (model[:, 1:] * states).sum(axis=1), -1, 1)
+            low, high = shown["bounds"] or (-1, 1)
+            normalized = np.clip(np.clip(model[:, 0] + (model[:, 1:] * states).sum(axis=1), low, high), -1, 1)
             expected = np.full((len(states), len(ACTION_COLUMNS)), np.nan)
             expected[:, ACTION_COLUMNS.index(action)] = normalized
             acted = np.array(scenario["controller"][action][:-1], dtype=float)  # the last state takes no action

@@ -57,6 +57,7 @@ from sklearn.utils.validation import has_fit_parameter
 from dockxai.distillation.criticality import normalise_weights
 from dockxai.evaluation.metrics import regression_scores, wilson_interval
 from dockxai.simulation.rollout import Rollout
+from dockxai.trees.structure import clip_to_bounds, prediction_bounds
 
 if TYPE_CHECKING:
     from dockxai.parallel import TaskMap
@@ -192,7 +193,8 @@ class ModelController:
         self._predictors = {key: _predictor(model) for key, model in models.items()}
 
     def raw_predict(self, states: np.ndarray) -> np.ndarray:
-        """Unclipped predictions (N, n_actions), as the offline metrics see them."""
+        """The models' predictions (N, n_actions) before the clip to [-1, 1], as the offline metrics
+        see them (an ORT's within its training targets)."""
         states = np.asarray(states, dtype=float)
         if "all" in self._predictors:
             return self._predictors["all"](states).reshape(len(states), -1)
@@ -206,8 +208,8 @@ def _predictor(model: Any) -> Callable[[np.ndarray], np.ndarray]:
     for name in ("raw_tree", "raw_tree_"):  # `raw_tree_` is the name of earlier releases
         raw_tree = getattr(model, name, None)
         if callable(raw_tree):
-            tree = raw_tree()
-            return lambda X: np.asarray(tree.predict(X), dtype=float)
+            tree, bounds = raw_tree(), prediction_bounds(model)  # an ORT's clip to its targets
+            return lambda X: clip_to_bounds(np.asarray(tree.predict(X), dtype=float), bounds)
     names = getattr(model, "feature_names_in_", None)
     if names is not None:
         columns = list(names)

@@ -9,10 +9,13 @@ the choice here is made for the whole controller:
 2. the joint set of those depths is sailed; while it fails, every move that changes one action's
    depth to another fitted depth is sailed, and the best move (fewest collisions, then most
    docked, then shallowest in total) is taken if it beats the current set; the search stops when
-   the set passes, when no move improves it, or when the round budget is spent.
+   the set passes, when no move improves it, or when the round budget is spent;
+3. the search ends on the set that happened to pass on its starts, so its pass is checked on
+   confirmation starts it never saw (`confirm_choice`): if it fails there, the shallowest
+   uniform-depth set that passes there is chosen instead (else the best of them all).
 
-Every outcome here must come from validation starts; the chosen set is then reported on separate
-evaluation starts, so that the rates shown are not those it was selected on.
+Every outcome here must come from validation (and confirmation) starts; the chosen set is then
+reported on separate evaluation starts, so that the rates shown are not those it was selected on.
 """
 
 from __future__ import annotations
@@ -141,3 +144,39 @@ def search_joint_depths(
             break
         current, rank = sets[best], ranks[best]
     return JointChoice(current, not rank[0], pd.DataFrame(rows))
+
+
+def confirm_choice(
+    searched: JointChoice,
+    sail: Callable[[list[dict[str, int]]], tuple[Outcome, list[Outcome]]],
+    uniform_depths: Sequence[int],
+    *,
+    margins: Margins = Margins(),
+) -> JointChoice:
+    """Check the searched set on confirmation starts; fall back to a uniform-depth set if it fails.
+
+    `sail(sets)` runs the agent and the given depth sets on the confirmation starts and returns
+    (the agent's outcome, the sets' outcomes in order). The searched set is kept if it passes
+    there; else the uniform sets (every action at one of `uniform_depths`) are sailed too and the
+    shallowest that passes is chosen, or, when none passes, the best of all by the search's order.
+    The confirmation rows (round = the search's last + 1, action "confirm") follow the search's.
+    """
+    actions = list(searched.depths)
+    round_ = int(searched.steps["round"].max()) + 1 if len(searched.steps) else 0
+    agent, (outcome,) = sail([searched.depths])
+    sets, outcomes = [dict(searched.depths)], [outcome]
+    if not paired_verdict(outcome, agent, margins)["passes"]:
+        uniform = [dict.fromkeys(actions, d) for d in uniform_depths if dict.fromkeys(actions, d) != searched.depths]
+        sets += uniform
+        outcomes += sail(uniform)[1] if uniform else []
+    passing = [i for i, o in enumerate(outcomes) if paired_verdict(o, agent, margins)["passes"]]
+    if passing:  # the searched set (index 0) if it passes, else the shallowest uniform set that does
+        chosen = 0 if passing[0] == 0 else min(passing, key=lambda i: sum(sets[i].values()))
+    else:
+        chosen = min(range(len(sets)), key=lambda i: _rank(outcomes[i], agent, sets[i], margins))
+    rows = [{"round": round_, "action": "confirm", "depth": -1, **{f"depth_{a}": depths[a] for a in actions},
+             "episodes": len(o.collided), "collisions": o.collisions, "dockings": o.dockings,
+             **paired_verdict(o, agent, margins), "accepted": i == chosen}
+            for i, (depths, o) in enumerate(zip(sets, outcomes))]
+    steps = pd.concat([searched.steps, pd.DataFrame(rows)], ignore_index=True) if len(searched.steps) else pd.DataFrame(rows)
+    return JointChoice(sets[chosen], bool(paired_verdict(outcomes[chosen], agent, margins)["passes"]), steps)

@@ -20,6 +20,7 @@ from dockxai import ACTION_COLUMNS, STATE_COLUMNS
 from dockxai.errors import DockxaiError
 from dockxai.layout import MODEL_KINDS, DataDir, ModelRef
 from dockxai.symbolic.expression import Expression
+from dockxai.trees.structure import clip_to_bounds, prediction_bounds
 
 
 @dataclass
@@ -36,8 +37,13 @@ class ActionModel:
     def _tree(self):
         return raw_tree(self.estimator)
 
+    @cached_property
+    def _bounds(self):
+        return prediction_bounds(self.estimator)  # an ORT's clip to its training targets
+
     def predict(self, states: np.ndarray) -> np.ndarray:
-        """Normalized action (N,), clipped to [-1, 1] as the simulator does.
+        """Normalized action (N,), as the model predicts it (an ORT's within its training targets),
+        clipped to [-1, 1] as the simulator does.
 
         A non-finite prediction (a formula's unprotected division by zero, square root of a
         negative number or overflowing exp) becomes 0, the neutral action (f1, f2 at their 15 kN
@@ -45,7 +51,7 @@ class ActionModel:
         pole says nothing reliable, so it is not clipped to a full action.
         """
         if self._tree is not None:
-            prediction = self._tree.predict(states)[:, self.column]
+            prediction = clip_to_bounds(self._tree.predict(states)[:, self.column], self._bounds)
         elif isinstance(self.estimator, Expression):  # reads the nine states in STATE_COLUMNS order (checked on load)
             prediction = self.estimator.predict(states)
         else:

@@ -17,6 +17,7 @@ from dockxai.explanation.results import (
     StateExplanation,
 )
 from dockxai.explanation.shapley import DEFAULT_MAX_ROWS, exact_shapley
+from dockxai.trees.structure import prediction_bounds
 
 Agent = Callable[[np.ndarray], np.ndarray]
 """The agent as a function: raw states (n, 9) -> normalized actions (n, 5) in ACTION_COLUMNS order,
@@ -101,7 +102,7 @@ def explain_state(
             action=action, model=label or explainable.kind, kind=explainable.kind, feature_names=names,
             state=tuple(state.tolist()), prediction=float(prediction[k]), path=local.path, leaf=local.leaf,
             importance=importance, importance_basis=local.importance_basis, shapley=attribution,
-            agent_action=agent_value))
+            agent_action=agent_value, bounds=prediction_bounds(model)))
     return StateExplanation(model=label or explainable.kind, kind=explainable.kind, feature_names=names,
                             state=tuple(state.tolist()), actions=tuple(explained))
 

@@ -171,8 +171,9 @@ class ShapleyAttribution:
 class ActionExplanation:
     """Why the model gives this action at this state, and how it compares with the agent.
 
-    `prediction` is the model's output; `applied` is that output clipped to [-1, 1], the action
-    a controller driven by the model applies. `importance` is thesis eq. 2.29,
+    `prediction` is the model's output; `applied` is that output clipped to `bounds` (an ORT's
+    training targets, if it clips to them) and to [-1, 1]: the action a controller driven by the
+    model applies. `importance` is thesis eq. 2.29,
     `I_f = a_f x_f / sum_j |a_j x_j|`, with `a` as `importance_basis` says (the leaf's raw-unit
     coefficients for a linear leaf, the leaf formula's gradient for a nonlinear one); None where
     the model gives no gradient, NaN entries where every `a_j x_j` is zero.
@@ -190,11 +191,13 @@ class ActionExplanation:
     importance_basis: str
     shapley: ShapleyAttribution | None = None
     agent_action: float | None = None
+    bounds: tuple[float, float] | None = None
 
     @property
     def applied(self) -> float:
-        """The model's action as a controller applies it: clipped to [-1, 1]."""
-        return float(np.clip(self.prediction, -1.0, 1.0))
+        """The model's action as a controller applies it: clipped to `bounds` and to [-1, 1]."""
+        low, high = (-1.0, 1.0) if self.bounds is None else (max(-1.0, self.bounds[0]), min(1.0, self.bounds[1]))
+        return float(np.clip(self.prediction, low, high))
 
     @property
     def difference(self) -> float | None:

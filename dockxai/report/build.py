@@ -228,12 +228,20 @@ def lmt_section(document: Document, data: DataDir) -> None:
         document.add(Missing("LMT closed-loop rates", "dockxai evaluate"))
 
 
+ORT_CLIP_NOTE = (
+    "Each ORT clips its predictions to the range its action took in the training split: the agent's actions "
+    "are tanh outputs that often sit at a bound, and a leaf's linear model overshoots there. MAE, MSE and R² "
+    "score the clipped predictions, the action the tree commands; \"R² unclipped\" scores the leaf models of the "
+    "same trees without the clip, as the thesis' trees predicted, and is the one to compare with the thesis' column.")
+
+
 def ort_sections(document: Document, data: DataDir) -> None:
     document.add(Heading("Optimal Regression Trees (thesis §4.3, Tables 4.4–4.8)"))
     closed = _closed_loop(data)
     if closed:
         document.add(Paragraph(CLOSED_LOOP_NOTE))
     logs = {a: data.ort_log(a).read_if_present() for a in ACTION_COLUMNS}
+    document.add(Paragraph(ORT_CLIP_NOTE))
     for action in ("f3", "f1", "f2", "a1", "a2"):
         log = logs[action]
         document.add(Heading(f"ORT for {action}", level=3))
@@ -248,6 +256,7 @@ def ort_sections(document: Document, data: DataDir) -> None:
             rows.append({"depth": depth, "λ (lasso)": f"{row.regression_lambda:g}",
                          "restart won": f"{int(row.winning_restart) + 1} of {int(row.restarts)}", "leaves": int(row.n_leaves),
                          "MAE": row.test_mae, "MSE": row.test_mse, "R²": row.test_r2,
+                         "R² unclipped": getattr(row, "test_r2_unbounded", np.nan),
                          "thesis R²": reference[depth - 1] if depth <= len(reference) else np.nan,
                          **_closed_loop_columns(closed.get(f"ort:{action}:{depth}")),
                          **({"thesis collisions [95 % CI]": _thesis_rate(thesis.ORT_F3_FAILURE[depth - 1])}
@@ -321,6 +330,10 @@ def chosen_section(document: Document, data: DataDir) -> None:
         return
     episodes = int(chosen["validation_episodes"].iloc[0])
     passed = bool(chosen["joint_passed"].iloc[0])
+    search = data.depth_search.read_if_present()
+    confirming = pd.Series(dtype=bool) if search is None else search["action"] == "confirm"
+    confirmation = (f"{int(search.loc[confirming, 'episodes'].iloc[0])} confirmation starts" if confirming.any()
+                    else "confirmation starts")
     table = pd.DataFrame({
         "action": chosen["action"], "single-action choice": chosen["single_depth"],
         "its collisions alone [95 % CI]": chosen["single_collision_rate"].map(lambda v: _measured(v, episodes)),
@@ -331,16 +344,25 @@ def chosen_section(document: Document, data: DataDir) -> None:
                   "every rate of this report is measured. Per action, the start is the shallowest depth whose single "
                   "replacement passes the paired test against the agent; then, while the five together fail, every "
                   "move of one action to another fitted depth is sailed and the best (fewest collisions, then most "
-                  "docked, then shallowest) is taken if it improves. The thesis picked each action's depth alone "
-                  "(the lowest single-action collision rate) and then ran the five together."),
-        Table(table, f"Chosen depth per action (the joint set {'passed' if passed else 'did not pass'} the paired test "
-                     "on the validation starts)", digits=0))
-    search = data.depth_search.read_if_present()
+                  "docked, then shallowest) is taken if it improves. The set the search ends on passed on starts it "
+                  f"was searched on, so it must pass again on {confirmation} apart from both; if it fails there, "
+                  "the shallowest uniform depth that passes there is chosen instead. The thesis picked each action's "
+                  "depth alone (the lowest single-action collision rate) and then ran the five together."),
+        Table(table, f"Chosen depth per action (the chosen set {'passed' if passed else 'did not pass'} the paired test "
+                     "on the confirmation starts)", digits=0))
     if search is not None and len(search):
-        steps = search[(search["round"] == 0) | search["accepted"]]
+        steps = search[(search["round"] == 0) | search["accepted"] | confirming]
+
+        searched_row = search.index[confirming][0] if confirming.any() else None  # the first confirmation row
+
+        def move(row) -> str:
+            if row["action"] == "confirm":
+                kind = "the searched set" if row.name == searched_row else f"uniform depth {int(row['depth_f1'])}"
+                return f"{kind} on the confirmation starts" + (" (chosen)" if row["accepted"] else "")
+            return "start" if row["round"] == 0 else f"{row['action']} to depth {row['depth']}"
+
         shown = pd.DataFrame({
-            "round": steps["round"], "move": [("start" if r == 0 else f"{a} to depth {d}")
-                                              for r, a, d in zip(steps["round"], steps["action"], steps["depth"])],
+            "round": steps["round"], "move": [move(row) for _, row in steps.iterrows()],
             "depths f1 f2 f3 a1 a2": [" ".join(str(int(row[f"depth_{a}"])) for a in ACTION_COLUMNS)
                                        for _, row in steps.iterrows()],
             "collisions [95 % CI]": [_counted(c, n) for c, n in zip(steps["collisions"], steps["episodes"])],
@@ -348,8 +370,9 @@ def chosen_section(document: Document, data: DataDir) -> None:
             "collisions - agent": [_difference(row, "collision") for _, row in steps.iterrows()],
             "docked - agent": [_difference(row, "docked") for _, row in steps.iterrows()],
             "passes": steps["passes"].map({True: "yes", False: "no"})})
-        document.add(Table(shown, f"Steps of the joint search ({len(search)} sets sailed on the validation starts; "
-                                  "the accepted ones shown)", digits=0))
+        document.add(Table(shown, f"Steps of the joint search ({int((~confirming).sum())} sets sailed on the validation "
+                                  "starts, the accepted ones shown) and the sets sailed on the confirmation starts",
+                           digits=0))
 
 
 def _dagger_runs(data: DataDir) -> list[tuple[str, int]]:

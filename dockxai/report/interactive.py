@@ -24,7 +24,7 @@ from dockxai import ACTION_COLUMNS, STATE_COLUMNS
 from dockxai.explanation.results import STATE_UNITS
 from dockxai.layout import MODEL_KINDS, DataDir, ModelRef
 from dockxai.report.document import Block, Interactive, Paragraph
-from dockxai.trees.structure import TreeArrays
+from dockxai.trees.structure import TreeArrays, prediction_bounds
 
 ACTION_UNITS = {"f1": "kN", "f2": "kN", "f3": "kN", "a1": "rad", "a2": "rad"}
 """Physical unit of each action (the trees predict it normalized to [-1, 1])."""
@@ -61,6 +61,8 @@ class LoadedTree:
     """The tree in raw input units (`raw_tree()`)."""
     outputs: tuple[str, ...]
     """The action each output column predicts."""
+    bounds: tuple[float, float] | None = None
+    """The clip of the model's predictions to its training targets (an ORT's `output_bounds_`), or None."""
 
 
 TREE_FILE_KINDS = ("lmt", "ort")
@@ -93,13 +95,13 @@ def tree_models(data: DataDir) -> dict[str, LoadedTree]:
             continue
         names = getattr(model.estimator, "output_names_", None)
         outputs = tuple(names) if names is not None else ((ref.action,) if ref.action else ACTION_COLUMNS)
-        trees[ref.label] = LoadedTree(ref, tree, outputs)
+        trees[ref.label] = LoadedTree(ref, tree, outputs, prediction_bounds(model.estimator))
     return trees
 
 
 def tree_payload(loaded: LoadedTree) -> dict:
-    """The page's JSON of one tree: flat node arrays (raw units) and each leaf's linear model per
-    output as [intercept, coefficient of each state]."""
+    """The page's JSON of one tree: flat node arrays (raw units), each leaf's linear model per
+    output as [intercept, coefficient of each state], and the clip of its predictions (or null)."""
     tree, ref = loaded.tree, loaded.ref
     leaf = tree.children_left < 0
     models = [[[_significant(tree.intercept[n, k]), *_series(tree.coef[n, k], 6)] for k in range(tree.n_outputs)]
@@ -110,7 +112,8 @@ def tree_payload(loaded: LoadedTree) -> dict:
             "depth": ref.depth, "max_depth": tree.max_depth, "outputs": list(loaded.outputs),
             "left": tree.children_left.tolist(), "right": tree.children_right.tolist(),
             "feature": tree.feature.tolist(), "threshold": [_significant(t) for t in tree.threshold],
-            "samples": tree.n_node_samples.tolist(), "model": models}
+            "samples": tree.n_node_samples.tolist(), "model": models,
+            "bounds": None if loaded.bounds is None else [_significant(b) for b in loaded.bounds]}
 
 
 def meta_payload() -> dict:

@@ -136,7 +136,8 @@ class Config:
             ort = fit_ort.Config()
             return {"max_depth": self.depth, "min_samples_leaf": ort.min_samples_leaf, "cp": "auto",
                     "regression_lambda": self.regression_lambda, "n_restarts": self.restarts,
-                    "max_bins": ort.max_bins, "exact_depth": fit_ort.EXACT_DEPTH}
+                    "max_bins": ort.max_bins, "exact_depth": fit_ort.EXACT_DEPTH,
+                    "bound_predictions": fit_ort.BOUND_PREDICTIONS}
         lmt = fit_lmt.Config()
         return {**lmt.estimator_params(), "max_depth": self.depth, "max_leaves": min(lmt.max_leaves, 2**self.depth)}
 

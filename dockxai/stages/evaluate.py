@@ -49,6 +49,9 @@ class Config:
     """Learning phase whose start region gives the starts."""
     validation_episodes: int = 300
     """Validation starts on which the five ORTs' depths are chosen (drawn apart from the evaluation starts)."""
+    confirmation_episodes: int = 1000
+    """Starts apart from both on which the chosen depth set must pass too; if it fails there, the shallowest
+    uniform depth that passes there is chosen instead."""
     collision_margin: float = 0.01
     """Paired test: the upper 95 % bound of (collision rate - the agent's) may be at most this."""
     docked_margin: float = 0.02
@@ -69,6 +72,7 @@ class Config:
         at_least("episodes", self.episodes, 1)
         at_least("seconds", self.seconds, 1)
         at_least("validation-episodes", self.validation_episodes, 1)
+        at_least("confirmation-episodes", self.confirmation_episodes, 1)
         at_least("search-rounds", self.search_rounds, 0)
         check_jobs(self.jobs)
         for name, value in (("collision-margin", self.collision_margin), ("docked-margin", self.docked_margin)):
@@ -86,7 +90,8 @@ class Config:
 
     def parameters(self) -> dict[str, object]:
         return {"episodes": self.episodes, "seconds": self.seconds, "phase": self.phase,
-                "validation_episodes": self.validation_episodes, "collision_margin": self.collision_margin,
+                "validation_episodes": self.validation_episodes, "confirmation_episodes": self.confirmation_episodes,
+                "collision_margin": self.collision_margin,
                 "docked_margin": self.docked_margin, "search_rounds": self.search_rounds, "only": self.only,
                 "seed": self.seed}
 
@@ -94,6 +99,8 @@ class Config:
 VALIDATION_STREAM = 1
 """The validation starts come from `SeedSequence([seed, VALIDATION_STREAM])`; the evaluation
 starts from `default_rng(seed)`, as `simulate --episodes` draws them."""
+CONFIRMATION_STREAM = 2
+"""The confirmation starts of the chosen depth set come from `SeedSequence([seed, CONFIRMATION_STREAM])`."""
 
 
 @dataclass(frozen=True)
@@ -124,7 +131,8 @@ class Summary:
         if len(self.chosen):
             depths = ", ".join(f"{r.action} {r.depth}" for r in self.chosen.itertuples(index=False))
             passed = bool(self.chosen["joint_passed"].iloc[0])
-            lines.append(f"five ORTs chosen on {self.config.validation_episodes} validation starts: {depths} "
+            lines.append(f"five ORTs chosen on {self.config.validation_episodes} validation starts and checked on "
+                         f"{self.config.confirmation_episodes} confirmation starts: {depths} "
                          f"({'passed' if passed else 'did not pass'} the paired test there)")
         lines.append(f"tables written to {self.paths[0].parent}")
         return lines
@@ -167,7 +175,8 @@ def _run(config: Config, data: DataDir, quiet: bool, task_map: TaskMap | None) -
     if not selected and not wants_five:
         raise DockxaiError(f"--only {','.join(config.only)} matches no configuration; there are: "
                            f"{', '.join(c.name for c in candidates)}, {FIVE_ORTS}")
-    _check_memory(config, len(selected) + 2, 1 + sum(len(library.available("ort", a)) for a in ACTION_COLUMNS))
+    _check_memory(config, len(selected) + 2, 1 + sum(len(library.available("ort", a)) for a in ACTION_COLUMNS),
+                  2 + max((len(library.available("ort", a)) for a in ACTION_COLUMNS), default=0))
 
     chosen, search, five = _choose_five(config, library, agent, region, quiet, task_map)
     if five is not None and wants_five:
@@ -209,8 +218,9 @@ def _five_formulas(data: DataDir, library):
     return Configuration(FIVE_FORMULAS, best.models)
 
 
-def _check_memory(config: Config, configurations: int, validation_configurations: int) -> None:
-    """Refuse sizes whose rollouts (closed loop, validation, scenario traces) cannot fit in memory."""
+def _check_memory(config: Config, configurations: int, validation_configurations: int,
+                  confirmation_configurations: int) -> None:
+    """Refuse sizes whose rollouts (closed loop, validation, confirmation, scenario traces) cannot fit in memory."""
     from dockxai.evaluation.scenarios import SCENARIOS
     from dockxai.memory import RECORDED_VESSEL_SECOND, Footprint, require, rollout_footprint
 
@@ -219,6 +229,9 @@ def _check_memory(config: Config, configurations: int, validation_configurations
     require(rollout_footprint(f"evaluate --validation-episodes {config.validation_episodes} "
                               f"({validation_configurations} configurations)", episodes=config.validation_episodes,
                               seconds=config.seconds, groups=validation_configurations, option="--validation-episodes"))
+    require(rollout_footprint(f"evaluate --confirmation-episodes {config.confirmation_episodes} "
+                              f"({confirmation_configurations} configurations)", episodes=config.confirmation_episodes,
+                              seconds=config.seconds, groups=confirmation_configurations, option="--confirmation-episodes"))
     # a scenario trace's row has about twice the columns of a recorded episode's (the importances)
     require(Footprint(f"evaluate --seconds {config.seconds} (scenario traces)", "--seconds", config.seconds,
                       2 * RECORDED_VESSEL_SECOND * len(SCENARIOS)))
@@ -227,7 +240,7 @@ def _check_memory(config: Config, configurations: int, validation_configurations
 def _choose_five(config: Config, library, agent, region, quiet: bool, task_map: TaskMap | None):
     """The five ORTs' depths chosen on the validation starts: (chosen table, search steps, configuration)."""
     from dockxai.evaluation.closed_loop import FIVE_ORTS, depth_set, outcome_of, sail
-    from dockxai.evaluation.depth_choice import choose_single_depths, search_joint_depths
+    from dockxai.evaluation.depth_choice import choose_single_depths, confirm_choice, search_joint_depths
     from dockxai.evaluation.models import Configuration
 
     fitted = {a: library.available("ort", a) for a in ACTION_COLUMNS}
@@ -253,8 +266,23 @@ def _choose_five(config: Config, library, agent, region, quiet: bool, task_map: 
                       jobs=config.jobs)
         return [outcome_of(sailed, c.name) for c in configurations]
 
-    choice = search_joint_depths(start, fitted, sail_sets, reference, margins=config.margins,
-                                 max_rounds=config.search_rounds)
+    searched = search_joint_depths(start, fitted, sail_sets, reference, margins=config.margins,
+                                   max_rounds=config.search_rounds)
+    rng = np.random.default_rng(np.random.SeedSequence([config.seed, CONFIRMATION_STREAM]))
+    c_eta, c_nu, c_target = region.sample(rng, config.confirmation_episodes)
+    confirmation_agent = []
+
+    def sail_confirmation(sets: list[dict[str, int]]) -> tuple:
+        configurations = [depth_set(library, s, f"set {i}") for i, s in enumerate(sets)]
+        with_agent = ([] if confirmation_agent else [Configuration("agent")]) + configurations
+        sailed = sail(agent, with_agent, c_eta, c_nu, c_target, config.seconds, quiet=quiet,
+                      description="confirmation: five ORTs", task_map=task_map, jobs=config.jobs)
+        if not confirmation_agent:
+            confirmation_agent.append(outcome_of(sailed, "agent"))
+        return confirmation_agent[0], [outcome_of(sailed, c.name) for c in configurations]
+
+    uniform = sorted(set.intersection(*(set(depths) for depths in fitted.values())))
+    choice = confirm_choice(searched, sail_confirmation, uniform, margins=config.margins)
     rows = []
     for action in ACTION_COLUMNS:
         alone = by_action[action][start[action]]

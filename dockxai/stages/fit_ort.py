@@ -47,6 +47,11 @@ EXACT_DEPTH = "auto"
 """`OptimalTreeRegressor(exact_depth=...)` of every fit: depth 1 over every threshold, deeper trees
 binned (exact splits did not raise the test R^2 of deeper trees on the docking data; bench_ort.py)."""
 
+BOUND_PREDICTIONS = True
+"""`OptimalTreeRegressor(bound_predictions=...)` of every fit: predictions clipped to the training
+range of the action, as the leaf lines otherwise overshoot where the agent saturates. The log's
+`test_r2_unbounded` scores the same trees without the clip, as the thesis' trees predicted."""
+
 
 @dataclass(frozen=True)
 class Config:
@@ -103,7 +108,7 @@ class Config:
         """What the provenance of every file records (the action is added per file)."""
         settings = {"max_depth": self.max_depth, "lambdas": list(self.lambdas), "restarts": self.restarts,
                     "deep_restarts": self.deep_restarts, "min_samples_leaf": self.min_samples_leaf,
-                    "max_bins": self.max_bins, "exact_depth": EXACT_DEPTH}
+                    "max_bins": self.max_bins, "exact_depth": EXACT_DEPTH, "bound_predictions": BOUND_PREDICTIONS}
         return settings if self.episodes_table == "episodes" else {**settings, "episodes_table": self.episodes_table}
 
 
@@ -123,12 +128,13 @@ class Summary:
             rows = tuple(
                 (str(row.depth), f"{row.regression_lambda:g}", f"{row.cp:.3g}", str(row.n_leaves),
                  f"{row.validation_r2:.4f}", f"{row.test_mae:.4f}", f"{row.test_mse:.4f}", f"{row.test_r2:.4f}",
+                 f"{row.test_r2_unbounded:.4f}",
                  f"{row.winning_restart + 1} of {row.restarts}",
                  f"{log.loc[log['depth'] == row.depth, 'fit_seconds'].sum():.1f}")
                 for row in log[log["chosen"]].itertuples(index=False))
             tables.append(ResultTable(f"{self.kind.upper()} {name}: best tree per depth (by validation R^2)",
                                       ("depth", "lambda", "cp", "leaves", "validation R^2", "test MAE", "test MSE",
-                                       "test R^2", "restart won", "fit s"), rows, labels=0))
+                                       "test R^2", "unclipped", "restart won", "fit s"), rows, labels=0))
         return tables
 
 
@@ -228,6 +234,7 @@ def _fit_one(splits: ActionSplits, action: str, depth: int, regression_lambda: f
         n_restarts=config.restarts_at(depth),
         max_bins=config.max_bins,
         exact_depth=EXACT_DEPTH,
+        bound_predictions=BOUND_PREDICTIONS,
         random_state=config.seed,
     )
     started = time.perf_counter()
@@ -238,9 +245,17 @@ def _fit_one(splits: ActionSplits, action: str, depth: int, regression_lambda: f
         "restarts": model.n_restarts,
         "winning_restart": model.best_restart_, "n_leaves": model.tree_.n_leaves, "training_objective": model.objective_,
         **split_scores("validation", model, *splits.validation), **split_scores("test", model, *splits.test),
+        "test_r2_unbounded": _unbounded_r2(model, *splits.test),
         "fit_seconds": seconds,
     }
     return row, model
+
+
+def _unbounded_r2(model: Any, X: pd.DataFrame, y: pd.Series) -> float:
+    """R^2 of the tree's leaf models without the clip to the training targets."""
+    from dockxai.evaluation.metrics import regression_scores
+
+    return regression_scores(y, model.raw_tree().predict(X.to_numpy())[:, 0])["r2"]
 
 
 def _write_log(data: DataDir, action: str, rows: list[dict[str, Any]], config: Config) -> pd.DataFrame:

@@ -10,7 +10,7 @@ from typing import Any
 
 from dockxai.trees.export import export_graphviz, export_text, load_model, save_model
 from dockxai.trees.kinds import MODEL_KINDS, estimator_names, model_class, register_kind
-from dockxai.trees.structure import LEAF, TreeArrays
+from dockxai.trees.structure import LEAF, TreeArrays, clip_to_bounds, prediction_bounds
 
 __all__ = [
     "LEAF",
@@ -20,6 +20,8 @@ __all__ = [
     "load_model",
     "export_text",
     "export_graphviz",
+    "prediction_bounds",
+    "clip_to_bounds",
     "model_class",
     "register_kind",
     "LinearModelTreeRegressor",

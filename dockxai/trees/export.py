@@ -26,7 +26,7 @@ import numpy as np
 from dockxai.atomic import atomic_path
 from dockxai.memory import JSON_PARSE, available_memory, format_bytes
 from dockxai.trees.kinds import MODEL_KINDS, model_class
-from dockxai.trees.structure import LEAF, TreeArrays
+from dockxai.trees.structure import LEAF, TreeArrays, prediction_bounds
 
 FORMAT = "dockxai-model"
 VERSION = 1
@@ -159,7 +159,8 @@ def export_text(
     """The tree as indented rules (`|--- u <= 0.7`), each leaf followed by its model, in raw units.
 
     Axis-aligned trees (a TreeArrays, or a model with `raw_tree()`) print univariate tests and
-    linear leaves. Hyperplane trees (a model with `raw_splits()`, the NNRT) print each split as
+    linear leaves, and a last line with the clip of a model's predictions (an ORT's
+    `output_bounds_`) if it has one. Hyperplane trees (a model with `raw_splits()`, the NNRT) print each split as
     `[h_l] a_l . x < b_l` and each leaf as its hinge-product formula in `|h_l| = |a_l . x - b_l|`.
     Numbers get `precision` significant digits.
     """
@@ -183,7 +184,8 @@ def export_text(
         child_depth = depth + 1 if rule else depth
         stack.append((tree.children_right[node], child_depth, f"{name} >  {threshold}"))
         stack.append((tree.children_left[node], child_depth, f"{name} <= {threshold}"))
-    return "\n".join(lines) + "\n"
+    bounds = _bounds_note(model_or_tree, outputs, precision)
+    return "\n".join(lines + ([bounds] if bounds else [])) + "\n"
 
 
 def export_graphviz(
@@ -195,7 +197,8 @@ def export_graphviz(
 ) -> str:
     """Graphviz dot source of the tree: split tests on internal nodes, leaf models on leaves (raw units).
 
-    Hyperplane trees (NNRT) are drawn as in `export_text`.
+    Hyperplane trees (NNRT) are drawn as in `export_text`; the clip of a model's predictions, if
+    it has one, labels the graph.
     """
     if hasattr(model_or_tree, "raw_splits"):
         return _hyperplane_graphviz(model_or_tree, feature_names, output_names, precision)
@@ -211,8 +214,20 @@ def export_graphviz(
         lines.append(f'{node} [label="{_escape(test)}\\n{samples}"];')
         lines.append(f'{node} -> {tree.children_left[node]} [label="yes"];')
         lines.append(f'{node} -> {tree.children_right[node]} [label="no"];')
+    bounds = _bounds_note(model_or_tree, outputs, precision)
+    if bounds:
+        lines.append(f'label="{_escape(bounds)}"; labelloc=b;')
     lines.append("}")
     return "\n".join(lines) + "\n"
+
+
+def _bounds_note(model: Any, outputs: list[str], precision: int) -> str:
+    """'every prediction of f3 is clipped to [lo, hi]' for a model with `output_bounds_`, else ''."""
+    bounds = prediction_bounds(model)
+    if bounds is None:
+        return ""
+    return (f"every prediction of {', '.join(outputs)} is clipped to [{_number(bounds[0], precision)}, "
+            f"{_number(bounds[1], precision)}], its training range")
 
 
 def _hyperplane_parts(model: Any, feature_names: list[str] | None, output_names: list[str] | None):

@@ -233,6 +233,19 @@ class TreeArrays:
             current += 1
         return depth
 
+
+def prediction_bounds(model: Any) -> tuple[float, float] | None:
+    """The clip of a fitted model's predictions to its training targets (an ORT's
+    `output_bounds_`) as (low, high), or None for a model that does not clip."""
+    bounds = getattr(model, "output_bounds_", None)
+    return None if bounds is None else (float(bounds[0]), float(bounds[1]))
+
+
+def clip_to_bounds(prediction: np.ndarray, bounds: Any) -> np.ndarray:
+    """`prediction` clipped to [bounds[0], bounds[1]], or itself when `bounds` is None."""
+    return prediction if bounds is None else np.clip(prediction, bounds[0], bounds[1])
+
+
 def unstandardize_inputs(tree: TreeArrays, mean: np.ndarray, scale: np.ndarray) -> TreeArrays:
     """The same tree for raw inputs x, given `tree` reads z = (x - mean) / scale (per feature)."""
     mean = np.asarray(mean, dtype=np.float64)

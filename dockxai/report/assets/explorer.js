@@ -563,7 +563,8 @@
       total += term;
       text += (term < 0 ? " − " : " + ") + num(Math.abs(term), 3) + " (" + stateName(j) + ")";
     });
-    var j = META.actions.indexOf(action), clipped = Math.max(-1, Math.min(1, total));
+    var bounds = TREES[entry.tree].bounds || [-1, 1];  // an ORT's clip to its training targets, then the simulator's
+    var j = META.actions.indexOf(action), clipped = Math.max(-1, bounds[0], Math.min(1, bounds[1], total));
     var physical = Math.max(META.low[j], Math.min(META.high[j], clipped * META.scale[j] + META.offset[j]));
     var finalState = this.s.controller[action][k] === null;
     block.sum.textContent = action + " = " + text + " = " + num(total) + (total !== clipped ? " → clipped " + num(clipped) : "") +

@@ -20,9 +20,11 @@ from dockxai.trees.ort.kernels import bin_features, quantile_bin_edges
 from dockxai.trees.ort.pruning import _pruning_path, _PruningPath
 from dockxai.trees.ort.search import _LocalSearch, _Problem, _Structure
 from dockxai.trees.ort.splits import bin_cuts, rank_features, rank_thresholds
-from dockxai.trees.structure import TreeArrays
+from dockxai.trees.structure import TreeArrays, clip_to_bounds
 
 _PAYLOAD_KEYS = ("params", "n_features_in", "feature_names_in", "n_outputs", "output_names", "cp", "objective", "tree")
+_BOUNDS_KEY = "output_bounds"
+"""Payload key of `output_bounds_`; files written before it existed lack it and predict unbounded."""
 
 
 class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
@@ -61,6 +63,13 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
         With binned leaf splits (exact_depth 0), the bins choose the feature and its threshold is
         then the best of every threshold of that feature, found exactly as with exact_depth 1.
         Off by default: on the docking data it raised no test R^2 and cost time (bench/bench_ort.py).
+    bound_predictions : bool, default=True
+        Clip every prediction to the range of the training targets, `output_bounds_`. A linear
+        leaf otherwise extrapolates past any value the target took: where a bounded target sits at
+        its bound over a region (an agent's saturated thrust), the leaf's line crosses it. The
+        clip also applies to the validation scores that tune cp; the search itself fits the
+        leaves by the lasso objective on unclipped predictions, of which the clipped training
+        error is never larger. As in Cubist's extrapolation limit (Quinlan).
     validation_fraction : float, default=0.2
         Share of the rows held out to tune cp when cp="auto" and no validation data is passed.
     random_state : int, RandomState or None, default=None
@@ -75,7 +84,10 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
     cp_ : float
         The cp the tree was finally searched with.
     objective_ : float
-        Training objective of the fitted tree at `cp_`.
+        Training objective of the fitted tree at `cp_` (of its unclipped leaf models).
+    output_bounds_ : ndarray of shape (2,) or None
+        [least, greatest] training target, to which `predict` clips (None with
+        bound_predictions=False, and for model files written before the clip existed).
     baseline_sse_ : float
         L_hat: training SSE of the mean predictor.
     restart_objectives_ : ndarray of shape (n_restarts,)
@@ -102,6 +114,7 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
         "max_bins": [Interval(Integral, 2, 255, closed="both")],
         "exact_depth": [StrOptions({"auto"}), Interval(Integral, 0, 2, closed="both")],
         "refine_thresholds": ["boolean"],
+        "bound_predictions": ["boolean"],
         "validation_fraction": [Interval(Real, 0, 1, closed="neither")],
         "random_state": ["random_state"],
         "n_jobs": [Integral, None],
@@ -118,6 +131,7 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
         max_bins: int = 64,
         exact_depth: int | str = "auto",
         refine_thresholds: bool = False,
+        bound_predictions: bool = True,
         validation_fraction: float = 0.2,
         random_state: int | np.random.RandomState | None = None,
         n_jobs: int | None = None,
@@ -130,6 +144,7 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
         self.max_bins = max_bins
         self.exact_depth = exact_depth
         self.refine_thresholds = refine_thresholds
+        self.bound_predictions = bound_predictions
         self.validation_fraction = validation_fraction
         self.random_state = random_state
         self.n_jobs = n_jobs
@@ -146,6 +161,7 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
             raise ValueError("X_val, y_val tune cp; pass them only with cp='auto'")
         self.n_outputs_ = 1
         self.output_names_ = None if output_name is None else [str(output_name)]
+        self.output_bounds_ = np.array([y.min(), y.max()]) if self.bound_predictions else None
         problem = self._problem(X, y)
         validation = None if X_val is None else problem.prepare(X_val, y_val)
         search_cp = 0.0 if self.cp == "auto" else float(self.cp)
@@ -214,6 +230,7 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
             thresholds=thresholds,
             mean=mean,
             scale=scale,
+            bounds=(-np.inf, np.inf) if self.output_bounds_ is None else tuple(map(float, self.output_bounds_)),
         )
 
     def _choose_pruned_tree(self, results: list[_RestartResult], y_val: np.ndarray) -> _Structure:
@@ -234,13 +251,14 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
         return path.structure.pruned(path.pruned[:k])
 
     def predict(self, X: Any) -> np.ndarray:
-        """(n,) predictions for raw features X (n, p)."""
+        """(n,) predictions for raw features X (n, p), clipped to `output_bounds_` if set."""
         check_is_fitted(self, "tree_")
         X = validate_data(self, X, reset=False, dtype=np.float64)
-        return self.tree_.predict(X)[:, 0]
+        return clip_to_bounds(self.tree_.predict(X)[:, 0], self.output_bounds_)
 
     def raw_tree(self) -> TreeArrays:
-        """The tree in raw input units: `tree_` itself, since the model trains on raw units."""
+        """The tree in raw input units: `tree_` itself, since the model trains on raw units (its
+        leaf models unclipped: `output_bounds_` holds the clip of `predict`)."""
         check_is_fitted(self, "tree_")
         return self.tree_
 
@@ -259,12 +277,18 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
             "cp": float(self.cp_),
             "objective": float(self.objective_),
             "tree": self.tree_.to_dict(),
+            _BOUNDS_KEY: None if self.output_bounds_ is None else [float(v) for v in self.output_bounds_],
         }
 
     @classmethod
     def from_payload(cls, payload: dict[str, Any]) -> OptimalTreeRegressor:
         """A fitted estimator from `to_payload` output; ValueError if the payload is malformed."""
-        model = payload_estimator(cls, payload, _PAYLOAD_KEYS, added_params=("exact_depth", "refine_thresholds"))
+        bounded = isinstance(payload, dict) and _BOUNDS_KEY in payload
+        keys = (*_PAYLOAD_KEYS, _BOUNDS_KEY) if bounded else _PAYLOAD_KEYS
+        model = payload_estimator(cls, payload, keys,
+                                  added_params=("exact_depth", "refine_thresholds", "bound_predictions"))
+        if not bounded:  # written before the clip existed: it predicted unbounded
+            model.bound_predictions = False
         model._validate_params()
         n_features = payload_count(payload, "n_features_in")
         if payload_count(payload, "n_outputs") != 1:
@@ -286,7 +310,22 @@ class OptimalTreeRegressor(RegressorMixin, BaseEstimator):
         model.cp_ = float(payload["cp"])
         model.objective_ = float(payload["objective"])
         model.tree_ = tree
+        model.output_bounds_ = _payload_bounds(payload.get(_BOUNDS_KEY), model.bound_predictions)
         return model
+
+
+def _payload_bounds(value: Any, bound_predictions: bool) -> np.ndarray | None:
+    """`output_bounds_` from its payload field: two finite increasing numbers, or None when unbounded."""
+    if value is None and not bound_predictions:
+        return None
+    try:
+        bounds = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        bounds = np.empty(0)
+    if not bound_predictions or bounds.shape != (2,) or not np.all(np.isfinite(bounds)) or bounds[0] > bounds[1]:
+        raise ValueError(f"payload field {_BOUNDS_KEY!r} must be [least, greatest] finite targets when "
+                         f"bound_predictions is true, else null; got {value!r}")
+    return bounds
 
 
 @dataclass(frozen=True)

@@ -387,13 +387,17 @@ def _mark_with_ancestors(nodes, parent, dirty):
 
 
 @njit(cache=True)
-def _path_sse(root, children_left, children_right, feature, cut, intercept, coef, Xs, y, Xr, sse):
+def _path_sse(root, children_left, children_right, feature, cut, intercept, coef, Xs, y, Xr, low, high, sse):
     """Add to sse[node], for every node on each row's path, the row's squared error under that
-    node's model (internal nodes hold the model they would have as a leaf)."""
+    node's model (internal nodes hold the model they would have as a leaf), its prediction
+    clipped to [low, high]."""
     for row in range(Xs.shape[0]):
         node = root
         while True:
-            sse[node] += _leaf_loss(node, row, intercept, coef, Xs, y)
+            prediction = intercept[node]
+            for j in range(Xs.shape[1]):
+                prediction += coef[node, j] * Xs[row, j]
+            sse[node] += (y[row] - min(max(prediction, low), high)) ** 2
             if children_left[node] == LEAF:
                 break
             if Xr[row, feature[node]] <= cut[node]:

@@ -27,7 +27,8 @@ class _PruningPath:
 
 
 def _pruning_path(search: _LocalSearch, validation: tuple[np.ndarray, np.ndarray, np.ndarray]) -> _PruningPath:
-    """Weakest-link pruning of the search's tree, with the validation SSE of every tree on the way."""
+    """Weakest-link pruning of the search's tree, with the validation SSE of every tree on the way
+    (of its predictions clipped to the problem's bounds, as `predict` clips them)."""
     problem = search.problem
     order = search.subtree(search.root)
     structure = search.structure()
@@ -56,7 +57,7 @@ def _pruning_path(search: _LocalSearch, validation: tuple[np.ndarray, np.ndarray
     Xs_val, y_val, Xr_val = validation
     node_validation = np.zeros(n_nodes)
     _path_sse(0, left, right, structure.feature, structure.cut, intercept, coef, Xs_val, y_val, Xr_val,
-              node_validation)
+              *problem.bounds, node_validation)
     # Subtree sums, then repeatedly collapse the node that costs least objective per split removed.
     parent = np.full(n_nodes, NO_PARENT)
     internal = left != LEAF

@@ -49,6 +49,7 @@ class _Problem:
     thresholds: list[np.ndarray]  # per feature, the raw threshold of each cut
     mean: np.ndarray  # (p,) raw = Xs * scale + mean
     scale: np.ndarray  # (p,)
+    bounds: tuple[float, float] = (-np.inf, np.inf)  # the clip of predictions scored on validation data
 
     def prepare(self, X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(standardized X, y, ranks) of other rows, e.g. validation data."""
