@@ -3,7 +3,9 @@ five depth-10 trees drive (no agent call at all), and the simulator alone (the p
 measured against); then the closed loop as `evaluate` sails it (`sail`: chunks of one
 configuration over two processes of one inference thread each) beside one rollout of every vessel
 with two inference threads (the engine it replaced), and the cost of a whole
-`evaluate --episodes 1000` from that rate. The agent's batched inference (`DockingPolicy.act`,
+`evaluate --episodes 1000` from that rate, beside its floor: the agent's decisions at one thread's
+float32 product rate for its widest layer, plus the simulator, with no other cost. The agent's
+batched inference (`DockingPolicy.act`,
 numpy's BLAS) is also timed beside the same network through torch (`forward`), its peer.
 
 Uses the fitted ORTs of `data/` when `make all` has made them, else random depth-10 trees with
@@ -104,6 +106,28 @@ def inference_rate(act, states: np.ndarray, repeats: int = 20) -> float:
     return len(states) / best
 
 
+def decision_flops(policy) -> int:
+    """Floating-point operations of one decision of the agent's network (its matrix products)."""
+    return sum(2 * m.in_features * m.out_features for m in policy.mean_network if isinstance(m, torch.nn.Linear))
+
+
+def product_rate(policy, rows: int = 1000, repeats: int = 50) -> float:
+    """FLOP/s of one thread's float32 product of `rows` states through the agent's widest layer
+    (best of `repeats`): the ceiling of `act` in a chunk of `rows` vessels."""
+    layer = max((m for m in policy.mean_network if isinstance(m, torch.nn.Linear)),
+                key=lambda m: m.in_features * m.out_features)
+    weight = layer.weight.detach().numpy().T.copy()
+    hidden = np.random.default_rng(0).random((rows, layer.in_features), dtype=np.float32)
+    out = np.empty((rows, layer.out_features), dtype=np.float32)
+    inference_threads(1)
+    best = np.inf
+    for _ in range(repeats):
+        started = time.perf_counter()
+        np.matmul(hidden, weight, out=out)
+        best = min(best, time.perf_counter() - started)
+    return 2 * rows * layer.in_features * layer.out_features / best
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--vessels", type=int, default=4000)
@@ -162,6 +186,12 @@ def main() -> None:
         print(f"evaluate --episodes 1000 over the {len(configurations)} configurations of {DATA} "
               f"({with_agent} with the agent, {trees_only} trees only): about {estimate / 60:.1f} min of closed loop "
               "at these rates (target <= 6 min), before validation and the depth search")
+        peak = product_rate(agent.policy)
+        flops = decision_flops(agent.policy)
+        floor = 1000 * 1000 * (with_agent * flops / peak + len(configurations) / physics) / options.jobs
+        print(f"  its floor over {options.jobs} processes: {floor / 60:.1f} min (the agent's {flops / 1e6:.2f} MFLOP decisions "
+              f"at one thread's float32 product rate, {peak / 1e9:.1f} GFLOP/s, plus the simulator alone; "
+              f"the estimate is {estimate / floor:4.2f} x the floor)")
     if options.full and len(configurations) > 1:
         eta, nu, target = start_region("LP4").sample(np.random.default_rng(0), 1000)
         started = time.perf_counter()
