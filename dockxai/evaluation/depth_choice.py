@@ -166,17 +166,18 @@ def confirm_choice(
     agent, (outcome,) = sail([searched.depths])
     sets, outcomes = [dict(searched.depths)], [outcome]
     if not paired_verdict(outcome, agent, margins)["passes"]:
-        uniform = [dict.fromkeys(actions, d) for d in uniform_depths if dict.fromkeys(actions, d) != searched.depths]
+        uniform = [depths for depths in (dict.fromkeys(actions, d) for d in uniform_depths) if depths != searched.depths]
         sets += uniform
         outcomes += sail(uniform)[1] if uniform else []
-    passing = [i for i, o in enumerate(outcomes) if paired_verdict(o, agent, margins)["passes"]]
+    verdicts = [paired_verdict(o, agent, margins) for o in outcomes]
+    passing = [i for i, verdict in enumerate(verdicts) if verdict["passes"]]
     if passing:  # the searched set (index 0) if it passes, else the shallowest uniform set that does
         chosen = 0 if passing[0] == 0 else min(passing, key=lambda i: sum(sets[i].values()))
     else:
         chosen = min(range(len(sets)), key=lambda i: _rank(outcomes[i], agent, sets[i], margins))
     rows = [{"round": round_, "action": "confirm", "depth": -1, **{f"depth_{a}": depths[a] for a in actions},
              "episodes": len(o.collided), "collisions": o.collisions, "dockings": o.dockings,
-             **paired_verdict(o, agent, margins), "accepted": i == chosen}
-            for i, (depths, o) in enumerate(zip(sets, outcomes))]
+             **verdict, "accepted": i == chosen}
+            for i, (depths, o, verdict) in enumerate(zip(sets, outcomes, verdicts))]
     steps = pd.concat([searched.steps, pd.DataFrame(rows)], ignore_index=True) if len(searched.steps) else pd.DataFrame(rows)
-    return JointChoice(sets[chosen], bool(paired_verdict(outcomes[chosen], agent, margins)["passes"]), steps)
+    return JointChoice(sets[chosen], bool(verdicts[chosen]["passes"]), steps)

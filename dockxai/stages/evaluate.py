@@ -270,16 +270,17 @@ def _choose_five(config: Config, library, agent, region, quiet: bool, task_map: 
                                    max_rounds=config.search_rounds)
     rng = np.random.default_rng(np.random.SeedSequence([config.seed, CONFIRMATION_STREAM]))
     c_eta, c_nu, c_target = region.sample(rng, config.confirmation_episodes)
-    confirmation_agent = []
+    confirmation_agent = None  # sailed once, beside the first sets
 
     def sail_confirmation(sets: list[dict[str, int]]) -> tuple:
+        nonlocal confirmation_agent
         configurations = [depth_set(library, s, f"set {i}") for i, s in enumerate(sets)]
-        with_agent = ([] if confirmation_agent else [Configuration("agent")]) + configurations
+        with_agent = ([Configuration("agent")] if confirmation_agent is None else []) + configurations
         sailed = sail(agent, with_agent, c_eta, c_nu, c_target, config.seconds, quiet=quiet,
                       description="confirmation: five ORTs", task_map=task_map, jobs=config.jobs)
-        if not confirmation_agent:
-            confirmation_agent.append(outcome_of(sailed, "agent"))
-        return confirmation_agent[0], [outcome_of(sailed, c.name) for c in configurations]
+        if confirmation_agent is None:
+            confirmation_agent = outcome_of(sailed, "agent")
+        return confirmation_agent, [outcome_of(sailed, c.name) for c in configurations]
 
     uniform = sorted(set.intersection(*(set(depths) for depths in fitted.values())))
     choice = confirm_choice(searched, sail_confirmation, uniform, margins=config.margins)

@@ -173,12 +173,18 @@ def _descend(node, row, children_left, children_right, feature, cut, Xr):
 
 
 @njit(cache=True)
-def _leaf_loss(node, row, intercept, coef, Xs, y):
-    """Squared error of one row under one node's model."""
+def _leaf_prediction(node, row, intercept, coef, Xs):
+    """One row's prediction under one node's model."""
     prediction = intercept[node]
     for j in range(Xs.shape[1]):
         prediction += coef[node, j] * Xs[row, j]
-    return (y[row] - prediction) ** 2
+    return prediction
+
+
+@njit(cache=True)
+def _leaf_loss(node, row, intercept, coef, Xs, y):
+    """Squared error of one row under one node's model."""
+    return (y[row] - _leaf_prediction(node, row, intercept, coef, Xs)) ** 2
 
 
 @njit(cache=True)
@@ -394,9 +400,7 @@ def _path_sse(root, children_left, children_right, feature, cut, intercept, coef
     for row in range(Xs.shape[0]):
         node = root
         while True:
-            prediction = intercept[node]
-            for j in range(Xs.shape[1]):
-                prediction += coef[node, j] * Xs[row, j]
+            prediction = _leaf_prediction(node, row, intercept, coef, Xs)
             sse[node] += (y[row] - min(max(prediction, low), high)) ** 2
             if children_left[node] == LEAF:
                 break
