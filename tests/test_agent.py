@@ -219,6 +219,23 @@ def test_policy_file_round_trip_and_bad_files(tmp_path):
         load_policy(tmp_path / "other.pt")
 
 
+def test_act_follows_the_weights_when_they_change_in_place_or_are_replaced():
+    """`act` keeps numpy views of the layers: an in-place update (training, load_state_dict) and a
+    replaced parameter must both show in the next actions, as `forward` gives them."""
+    policy = DockingPolicy(PolicyArchitecture(hidden=(16, 16)))
+    other = DockingPolicy(PolicyArchitecture(hidden=(16, 16)))
+    states = np.random.default_rng(1).normal(size=(300, 9))
+    before = policy.act(states)
+    policy.load_state_dict(other.state_dict())
+    np.testing.assert_array_equal(policy.act(states), other.act(states))
+    assert not np.allclose(policy.act(states), before)
+    policy.mean_network[2].bias = torch.nn.Parameter(torch.full((16,), 3.0))
+    with torch.no_grad():
+        expected = policy(torch.as_tensor(states)).double().numpy()
+    np.testing.assert_allclose(policy.act(states), expected, atol=1e-6)
+    assert not np.allclose(policy.act(states), other.act(states))
+
+
 def test_resume_without_checkpoint_is_an_error(tmp_path):
     with pytest.raises(DockxaiError, match="no checkpoint"):
         training.train(TINY, tmp_path, resume=True, quiet=True)

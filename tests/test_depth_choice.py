@@ -12,6 +12,7 @@ from dockxai.evaluation.depth_choice import (
     confirm_choice,
     paired_verdict,
     search_joint_depths,
+    search_single_depths,
 )
 
 ACTIONS = ("f1", "f2", "f3", "a1", "a2")
@@ -87,6 +88,22 @@ def test_single_choice_is_the_shallowest_passing_depth_else_the_best():
         "a1": {1: outcome(0.3), 2: outcome(0.1), 3: outcome(0.05), 4: outcome(0.08)},
     }
     assert choose_single_depths(single, AGENT) == {"f3": 2, "a1": 3}
+
+
+def test_single_search_sails_only_what_the_rule_reads():
+    rates = {"f1": [0.3, 0.01, 0.2, 0.0], "f3": [0.3, 0.2, 0.1, 0.05], "a1": [0.0, 0.3, 0.3, 0.3]}
+    catalogue = {a: {d: outcome(r) for d, r in enumerate(values, start=1)} for a, values in rates.items()}
+    rounds = []
+
+    def sail(pairs):
+        rounds.append(pairs)
+        return AGENT, [catalogue[a][d] for a, d in pairs]
+
+    chosen, sailed = search_single_depths(dict.fromkeys(catalogue, [4, 2, 3, 1]), sail)
+    assert chosen == choose_single_depths(catalogue, AGENT) == {"f1": 2, "f3": 4, "a1": 1}
+    assert rounds == [[("f1", 1), ("f3", 1), ("a1", 1)], [("f1", 2), ("f3", 2)], [("f3", 3)], [("f3", 4)]]
+    assert {a: sorted(s) for a, s in sailed.items()} == {"f1": [1, 2], "f3": [1, 2, 3, 4], "a1": [1]}
+    assert search_single_depths({}, sail) == ({}, {})
 
 
 def test_the_verdict_uses_both_margins():

@@ -11,12 +11,14 @@ from __future__ import annotations
 import hashlib
 import json
 import threading
+import weakref
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+from numba import njit
 from torch import nn
 
 from dockxai import ACTION_COLUMNS, STATE_COLUMNS
@@ -41,6 +43,9 @@ thread keeps (fresh arrays of that size cost a large share of a small batch's ti
 batches get arrays of their own."""
 
 _scratch = threading.local()
+_numpy_views: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+"""Per policy: the numpy views of its layers that `act` multiplies by (kept outside the module,
+so that pickling a policy for another process does not carry them)."""
 
 
 def _layer_buffers(rows: int, widths: tuple[int, ...]) -> list[np.ndarray]:
@@ -54,6 +59,18 @@ def _layer_buffers(rows: int, widths: tuple[int, ...]) -> list[np.ndarray]:
     if widths not in kept:
         kept[widths] = [np.empty((SCRATCH_ROWS, width), dtype=np.float32) for width in widths]
     return [buffer[:rows] for buffer in kept[widths]]
+
+
+@njit(cache=True, nogil=True)
+def _add_bias_relu(hidden: np.ndarray, bias: np.ndarray) -> None:
+    """hidden = max(hidden + bias, 0) in place, in one pass, rounding as numpy's `+=` then
+    `np.maximum(., 0)` do (NaN and -0.0 kept): the layer's activation without a second sweep
+    over its output."""
+    rows, width = hidden.shape
+    for i in range(rows):
+        for j in range(width):
+            value = hidden[i, j] + bias[j]
+            hidden[i, j] = np.float32(0.0) if value < 0.0 else value
 
 
 @dataclass(frozen=True)
@@ -102,7 +119,8 @@ class DockingPolicy(nn.Module):
         """Deterministic normalized actions (N, 5) for raw states (N, 9), float64.
 
         The network of `forward`, evaluated by numpy's float32 matrix products on views of the
-        weights, into buffers kept per thread (`SCRATCH_ROWS`): batched rollouts spend most of
+        weights, into buffers kept per thread (`SCRATCH_ROWS`), each ReLU layer's bias and
+        activation in one compiled pass (`_add_bias_relu`): batched rollouts spend most of
         their time here, and numpy's BLAS ran this MLP faster than torch's on the CPUs we measured
         (bench/bench_evaluate.py). The two agree to float32 rounding. So does a state's action
         asked alone, in another batch or on another number of threads: BLAS rounds a row a little
@@ -119,17 +137,29 @@ class DockingPolicy(nn.Module):
         clip = self.architecture.clip
         mean, std = self.observation_mean.numpy(), self.observation_std.numpy()
         hidden = np.clip((states - mean) / std, -clip, clip).astype(np.float32)
-        layers = [module for module in self.mean_network if isinstance(module, nn.Linear)]
-        buffers = _layer_buffers(len(states), tuple(layer.out_features for layer in layers))
-        for k, (layer, out) in enumerate(zip(layers, buffers)):
-            hidden = np.matmul(hidden, layer.weight.detach().numpy().T, out=out)
-            hidden += layer.bias.detach().numpy()
-            if k < len(layers) - 1:
-                if self.architecture.activation == "relu":
-                    np.maximum(hidden, 0.0, out=hidden)
-                else:
-                    np.tanh(hidden, out=hidden)
+        weights = self._numpy_layers()
+        buffers = _layer_buffers(len(states), tuple(len(bias) for _, bias in weights))
+        relu = self.architecture.activation == "relu"
+        for k, ((weight, bias), out) in enumerate(zip(weights, buffers)):
+            hidden = np.matmul(hidden, weight, out=out)
+            if k < len(weights) - 1 and relu:
+                _add_bias_relu(hidden, bias)
+                continue
+            hidden += bias
+            if k < len(weights) - 1:
+                np.tanh(hidden, out=hidden)
         return np.tanh(hidden[:n]).astype(np.float64)
+
+    def _numpy_layers(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(weight transposed, bias) of each linear layer as numpy views of the parameters, kept
+        while the parameters stay where they are (training updates them in place)."""
+        layers = [module for module in self.mean_network if isinstance(module, nn.Linear)]
+        key = tuple(layer.weight.data_ptr() for layer in layers) + tuple(layer.bias.data_ptr() for layer in layers)
+        kept = _numpy_views.get(self)
+        if kept is None or kept[0] != key:
+            kept = _numpy_views[self] = (key, [(layer.weight.detach().numpy().T, layer.bias.detach().numpy())
+                                               for layer in layers])
+        return kept[1]
 
 
 

@@ -5,7 +5,8 @@ results are not monotone in depth, and trees that are each harmless alone can fa
 the choice here is made for the whole controller:
 
 1. per action, the shallowest depth whose single replacement passes the paired test against the
-   agent (`Margins`); where none passes, the depth with the best single result;
+   agent (`Margins`); where none passes, the depth with the best single result
+   (`search_single_depths` sails the depths shallowest first and stops at the first that passes);
 2. the joint set of those depths is sailed; while it fails, every move that changes one action's
    depth to another fitted depth is sailed, and the best move (fewest collisions, then most
    docked, then shallowest in total) is taken if it beats the current set; the search stops when
@@ -86,6 +87,33 @@ def choose_single_depths(single: Mapping[str, Mapping[int, Outcome]], agent: Out
         passing = [d for d, o in by_depth.items() if paired_verdict(o, agent, margins)["passes"]]
         chosen[action] = min(passing) if passing else min(by_depth, key=lambda d: _rank(by_depth[d], agent, {action: d}, margins))
     return chosen
+
+
+def search_single_depths(
+    fitted: Mapping[str, Sequence[int]],
+    sail: Callable[[list[tuple[str, int]]], tuple[Outcome, list[Outcome]]],
+    margins: Margins = Margins(),
+) -> tuple[dict[str, int], dict[str, dict[int, Outcome]]]:
+    """`choose_single_depths`, sailing only the single replacements its rule reads.
+
+    Each round sails, for every action without a passing depth yet, its next fitted depth
+    (shallowest first): an action stops at its first passing depth, and only an action where none
+    passes has all its depths sailed. `sail(pairs)` runs each (action, depth)'s single replacement
+    on the validation starts and returns (the agent's outcome there, their outcomes in order).
+    Returns (the chosen depths, every outcome sailed, by action and depth).
+    """
+    sailed: dict[str, dict[int, Outcome]] = {action: {} for action in fitted}
+    pending = {action: sorted(depths) for action, depths in fitted.items() if depths}
+    agent = None
+    while pending:
+        pairs = [(action, depths.pop(0)) for action, depths in pending.items()]
+        agent, outcomes = sail(pairs)
+        for (action, depth), outcome in zip(pairs, outcomes):
+            sailed[action][depth] = outcome
+            if paired_verdict(outcome, agent, margins)["passes"]:
+                pending[action] = []
+        pending = {action: depths for action, depths in pending.items() if depths}
+    return (choose_single_depths(sailed, agent, margins) if agent is not None else {}), sailed
 
 
 @dataclass(frozen=True)

@@ -240,7 +240,7 @@ def _check_memory(config: Config, configurations: int, validation_configurations
 def _choose_five(config: Config, library, agent, region, quiet: bool, task_map: TaskMap | None):
     """The five ORTs' depths chosen on the validation starts: (chosen table, search steps, configuration)."""
     from dockxai.evaluation.closed_loop import FIVE_ORTS, depth_set, outcome_of, sail
-    from dockxai.evaluation.depth_choice import choose_single_depths, confirm_choice, search_joint_depths
+    from dockxai.evaluation.depth_choice import confirm_choice, search_joint_depths, search_single_depths
     from dockxai.evaluation.models import Configuration
 
     fitted = {a: library.available("ort", a) for a in ACTION_COLUMNS}
@@ -250,13 +250,21 @@ def _choose_five(config: Config, library, agent, region, quiet: bool, task_map: 
         return empty_chosen, empty_search, None
     rng = np.random.default_rng(np.random.SeedSequence([config.seed, VALIDATION_STREAM]))
     eta, nu, target = region.sample(rng, config.validation_episodes)
-    singles = [Configuration("agent")] + [Configuration(f"ort:{a}:{d}", {a: library.get("ort", a, d)})
-                                          for a in ACTION_COLUMNS for d in fitted[a]]
-    outcomes = sail(agent, singles, eta, nu, target, config.seconds, quiet=quiet,
-                    description="validation: single ORTs", task_map=task_map, jobs=config.jobs)
-    reference = outcome_of(outcomes, "agent")
-    by_action = {a: {d: outcome_of(outcomes, f"ort:{a}:{d}") for d in fitted[a]} for a in ACTION_COLUMNS}
-    start = choose_single_depths(by_action, reference, config.margins)
+    validation_agent = None  # sailed once, beside the first depths
+
+    def sail_singles(pairs: list[tuple[str, int]]) -> tuple:
+        nonlocal validation_agent
+        configurations = [Configuration(f"ort:{a}:{d}", {a: library.get("ort", a, d)}) for a, d in pairs]
+        with_agent = ([Configuration("agent")] if validation_agent is None else []) + configurations
+        sailed = sail(agent, with_agent, eta, nu, target, config.seconds, quiet=quiet,
+                      description=f"validation: single ORTs {', '.join(f'{a} {d}' for a, d in pairs)}",
+                      task_map=task_map, jobs=config.jobs)
+        if validation_agent is None:
+            validation_agent = outcome_of(sailed, "agent")
+        return validation_agent, [outcome_of(sailed, c.name) for c in configurations]
+
+    start, by_action = search_single_depths(fitted, sail_singles, config.margins)
+    reference = validation_agent
     rounds = iter(range(1, 10**6))
 
     def sail_sets(sets: list[dict[str, int]]) -> list:
