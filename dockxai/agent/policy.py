@@ -139,15 +139,15 @@ class DockingPolicy(nn.Module):
         hidden = np.clip((states - mean) / std, -clip, clip).astype(np.float32)
         weights = self._numpy_layers()
         buffers = _layer_buffers(len(states), tuple(len(bias) for _, bias in weights))
-        relu = self.architecture.activation == "relu"
+        relu, last = self.architecture.activation == "relu", len(weights) - 1
         for k, ((weight, bias), out) in enumerate(zip(weights, buffers)):
             hidden = np.matmul(hidden, weight, out=out)
-            if k < len(weights) - 1 and relu:
+            if k < last and relu:
                 _add_bias_relu(hidden, bias)
-                continue
-            hidden += bias
-            if k < len(weights) - 1:
-                np.tanh(hidden, out=hidden)
+            else:
+                hidden += bias
+                if k < last:
+                    np.tanh(hidden, out=hidden)
         return np.tanh(hidden[:n]).astype(np.float64)
 
     def _numpy_layers(self) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -160,7 +160,6 @@ class DockingPolicy(nn.Module):
             kept = _numpy_views[self] = (key, [(layer.weight.detach().numpy().T, layer.bias.detach().numpy())
                                                for layer in layers])
         return kept[1]
-
 
 
 @dataclass

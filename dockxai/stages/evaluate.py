@@ -239,7 +239,7 @@ def _check_memory(config: Config, configurations: int, validation_configurations
 
 def _choose_five(config: Config, library, agent, region, quiet: bool, task_map: TaskMap | None):
     """The five ORTs' depths chosen on the validation starts: (chosen table, search steps, configuration)."""
-    from dockxai.evaluation.closed_loop import FIVE_ORTS, depth_set, outcome_of, sail
+    from dockxai.evaluation.closed_loop import FIVE_ORTS, depth_set
     from dockxai.evaluation.depth_choice import confirm_choice, search_joint_depths, search_single_depths
     from dockxai.evaluation.models import Configuration
 
@@ -249,46 +249,26 @@ def _choose_five(config: Config, library, agent, region, quiet: bool, task_map: 
     if not all(fitted.values()):
         return empty_chosen, empty_search, None
     rng = np.random.default_rng(np.random.SeedSequence([config.seed, VALIDATION_STREAM]))
-    eta, nu, target = region.sample(rng, config.validation_episodes)
-    validation_agent = None  # sailed once, beside the first depths
+    validation = _PairedSail(agent, region.sample(rng, config.validation_episodes), config, quiet, task_map)
 
     def sail_singles(pairs: list[tuple[str, int]]) -> tuple:
-        nonlocal validation_agent
         configurations = [Configuration(f"ort:{a}:{d}", {a: library.get("ort", a, d)}) for a, d in pairs]
-        with_agent = ([Configuration("agent")] if validation_agent is None else []) + configurations
-        sailed = sail(agent, with_agent, eta, nu, target, config.seconds, quiet=quiet,
-                      description=f"validation: single ORTs {', '.join(f'{a} {d}' for a, d in pairs)}",
-                      task_map=task_map, jobs=config.jobs)
-        if validation_agent is None:
-            validation_agent = outcome_of(sailed, "agent")
-        return validation_agent, [outcome_of(sailed, c.name) for c in configurations]
+        return validation(configurations, f"validation: single ORTs {', '.join(f'{a} {d}' for a, d in pairs)}")
 
     start, by_action = search_single_depths(fitted, sail_singles, config.margins)
-    reference = validation_agent
     rounds = iter(range(1, 10**6))
 
     def sail_sets(sets: list[dict[str, int]]) -> list:
         configurations = [depth_set(library, s, f"set {i}") for i, s in enumerate(sets)]
-        sailed = sail(agent, configurations, eta, nu, target, config.seconds, quiet=quiet,
-                      description=f"validation: joint depths, step {next(rounds)}", task_map=task_map,
-                      jobs=config.jobs)
-        return [outcome_of(sailed, c.name) for c in configurations]
+        return validation(configurations, f"validation: joint depths, step {next(rounds)}")[1]
 
-    searched = search_joint_depths(start, fitted, sail_sets, reference, margins=config.margins,
+    searched = search_joint_depths(start, fitted, sail_sets, validation.agent_outcome, margins=config.margins,
                                    max_rounds=config.search_rounds)
     rng = np.random.default_rng(np.random.SeedSequence([config.seed, CONFIRMATION_STREAM]))
-    c_eta, c_nu, c_target = region.sample(rng, config.confirmation_episodes)
-    confirmation_agent = None  # sailed once, beside the first sets
+    confirmation = _PairedSail(agent, region.sample(rng, config.confirmation_episodes), config, quiet, task_map)
 
     def sail_confirmation(sets: list[dict[str, int]]) -> tuple:
-        nonlocal confirmation_agent
-        configurations = [depth_set(library, s, f"set {i}") for i, s in enumerate(sets)]
-        with_agent = ([Configuration("agent")] if confirmation_agent is None else []) + configurations
-        sailed = sail(agent, with_agent, c_eta, c_nu, c_target, config.seconds, quiet=quiet,
-                      description="confirmation: five ORTs", task_map=task_map, jobs=config.jobs)
-        if confirmation_agent is None:
-            confirmation_agent = outcome_of(sailed, "agent")
-        return confirmation_agent, [outcome_of(sailed, c.name) for c in configurations]
+        return confirmation([depth_set(library, s, f"set {i}") for i, s in enumerate(sets)], "confirmation: five ORTs")
 
     uniform = sorted(set.intersection(*(set(depths) for depths in fitted.values())))
     choice = confirm_choice(searched, sail_confirmation, uniform, margins=config.margins)
@@ -303,6 +283,28 @@ def _choose_five(config: Config, library, agent, region, quiet: bool, task_map: 
     chosen = pd.DataFrame(rows, columns=list(_CHOSEN_COLUMNS)).astype(_CHOSEN_COLUMNS)
     search = choice.steps.astype(_search_columns())
     return chosen, search, depth_set(library, choice.depths, FIVE_ORTS)
+
+
+class _PairedSail:
+    """Sails configurations on fixed starts, paired with the agent: the agent sails beside the
+    first configurations only, and every call returns (its outcome, theirs in order)."""
+
+    def __init__(self, agent, starts: tuple[np.ndarray, np.ndarray, np.ndarray], config: Config, quiet: bool,
+                 task_map: TaskMap | None) -> None:
+        self.agent, self.starts, self.config, self.quiet, self.task_map = agent, starts, config, quiet, task_map
+        self.agent_outcome = None
+
+    def __call__(self, configurations: list, description: str) -> tuple:
+        from dockxai.evaluation.closed_loop import outcome_of, sail
+        from dockxai.evaluation.models import Configuration
+
+        first = self.agent_outcome is None
+        sailed = sail(self.agent, ([Configuration("agent")] if first else []) + configurations, *self.starts,
+                      self.config.seconds, quiet=self.quiet, description=description, task_map=self.task_map,
+                      jobs=self.config.jobs)
+        if first:
+            self.agent_outcome = outcome_of(sailed, "agent")
+        return self.agent_outcome, [outcome_of(sailed, c.name) for c in configurations]
 
 
 _CHOSEN_COLUMNS = {"action": "object", "depth": "int64", "single_depth": "int64", "single_collision_rate": "float64",
