@@ -41,7 +41,7 @@ SCOPE: dict[str, tuple[str, ...] | None] = {
     "dockxai/trees/export.py": ("checksum", "save_model", "load_model", "read_model_document", "_refuse_constant",
                                 "_finite_float", "_one_line", "payload_header", "payload_estimator",
                                 "check_leaf_features", "payload_fields", "payload_count", "payload_floats",
-                                "holds_bool", "payload_names"),
+                                "holds_non_number", "payload_names"),
     "dockxai/storage.py": None,
 }
 """Mutated file -> the functions in scope (None: all of them)."""

@@ -338,7 +338,7 @@ def test_the_payload_checks_accept_exactly_their_fields():
     """The helpers every kind's from_payload validates with: each refuses what is not its field, naming it."""
     from dockxai.trees.export import (
         check_leaf_features,
-        holds_bool,
+        holds_non_number,
         payload_count,
         payload_estimator,
         payload_fields,
@@ -360,7 +360,8 @@ def test_the_payload_checks_accept_exactly_their_fields():
 
     array = payload_floats({"x": [[1, 2.5], [0, -3]]}, "x", (2, 2))
     assert array.dtype == np.float64 and array.tolist() == [[1.0, 2.5], [0.0, -3.0]]
-    for bad in ([[1, True], [0, 1]], "ab", [[1, "x"], [3, 4]], [[1, None], [3, 4]], [[1, 2], [3]]):
+    for bad in ([[1, True], [0, 1]], "ab", [[1, "x"], [3, 4]], [[1, "2"], [3, 4]], [[1, None], [3, 4]], [[1, 2], [3]],
+                "12", None):
         with pytest.raises(ValueError, match=r"^payload field 'x' must be "):
             payload_floats({"x": bad}, "x", (2, 2))
     with pytest.raises(ValueError, match=r"^payload field 'x' must be finite numbers of shape \(2,\), got shape \(3,\)$"):
@@ -369,8 +370,10 @@ def test_the_payload_checks_accept_exactly_their_fields():
         payload_floats({"x": [1, 1e308 * 10]}, "x", (2,))
     with pytest.raises(ValueError, match=r"^payload field 'x' must be a list of numbers$"):
         payload_floats({"x": [[0, 1], [False, 1]]}, "x", (2, 2))
-    assert holds_bool(True) and holds_bool([1, [2, [False]]]) and not holds_bool([1, [2.0, [3]]]) and not holds_bool(1)
-    assert not holds_bool("true") and not holds_bool([])
+    assert holds_non_number(True) and holds_non_number([1, [2, [False]]]) and holds_non_number([1, ["2"]])
+    assert holds_non_number(None) and holds_non_number("1.5") and holds_non_number(np.array(["1"]))
+    assert not holds_non_number([1, [2.0, [3]]]) and not holds_non_number(1) and not holds_non_number([])
+    assert not holds_non_number(np.array([[1.0, 2.0]])) and not holds_non_number(np.float64(2.0))
 
     assert payload_names({"names": None}, "names", 3) is None
     assert payload_names({"names": ["a", "b"]}, "names", 2) == ["a", "b"]

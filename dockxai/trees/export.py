@@ -417,8 +417,8 @@ def payload_count(payload: dict[str, Any], name: str) -> int:
 def payload_floats(payload: dict[str, Any], name: str, shape: tuple[int, ...]) -> np.ndarray:
     """A payload list of numbers as a finite float64 array of the given shape."""
     try:
-        if holds_bool(payload[name]):
-            raise TypeError("a JSON true or false is not a number")  # pragma: no mutate (text replaced below)
+        if holds_non_number(payload[name]):
+            raise TypeError("a JSON true, false, null or string is not a number")  # pragma: no mutate (text replaced below)
         array = np.asarray(payload[name], dtype=np.float64)
     except (TypeError, ValueError):
         raise ValueError(f"payload field {name!r} must be a list of numbers") from None
@@ -427,11 +427,14 @@ def payload_floats(payload: dict[str, Any], name: str, shape: tuple[int, ...]) -
     return array
 
 
-def holds_bool(value: Any) -> bool:
-    """Whether `value`, or a list nested in it, holds a bool (JSON true or false, which is no number)."""
-    if isinstance(value, bool):
-        return True
-    return isinstance(value, list) and any(holds_bool(item) for item in value)
+def holds_non_number(value: Any) -> bool:
+    """Whether `value`, or a list nested in it, holds anything but a number: a JSON true or false, null or a
+    string (numpy would read `true` as 1 and `"2"` as 2); a numeric numpy array counts as numbers."""
+    if isinstance(value, list):
+        return any(holds_non_number(item) for item in value)
+    if isinstance(value, np.ndarray):
+        return value.dtype.kind not in "iuf"
+    return isinstance(value, bool) or not isinstance(value, (int, float))
 
 
 def payload_names(payload: dict[str, Any], name: str, count: int) -> list[str] | None:

@@ -22,7 +22,7 @@ import numpy as np
 
 from dockxai.trees.export import (
     check_leaf_features,
-    holds_bool,
+    holds_non_number,
     load_model,
     payload_count,
     payload_fields,
@@ -88,7 +88,7 @@ def ort_bounds(value: Any, bound_predictions: bool) -> np.ndarray | None:
     if value is None and not bound_predictions:
         return None
     try:
-        bounds = np.empty(0) if holds_bool(value) else np.asarray(value, dtype=np.float64)
+        bounds = np.empty(0) if holds_non_number(value) else np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
         bounds = np.empty(0)
     if not bound_predictions or bounds.shape != (2,) or not np.all(np.isfinite(bounds)) or bounds[0] > bounds[1]:
