@@ -28,7 +28,7 @@ NNRT := $(foreach a,$(ACTIONS),$(DATA)/metrics/nnrt_$(a).parquet)
 SR := $(foreach a,$(ACTIONS),$(DATA)/metrics/sr_$(a).parquet)
 DAGGER_DEPTH := 3
 # DAgger's depths (the report draws its rates against depth when there are several, e.g.
-# `make all DAGGER_DEPTHS="2 3"`, about 3 min more per depth); depth 3 keeps make all within 30 min.
+# `make all DAGGER_DEPTHS="2 3"`, a DAgger run more per depth; docs/benchmarks.md has their times).
 DAGGER_DEPTHS ?= $(DAGGER_DEPTH)
 DAGGER := $(foreach d,$(DAGGER_DEPTHS),$(DATA)/metrics/dagger_ort_$(d).parquet)
 UNTIL_DOCKED := $(DATA)/episodes_until_docked.parquet
