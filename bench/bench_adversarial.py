@@ -14,7 +14,7 @@ Random: `--random-episodes` random starts of the phase (`--random-seed`), each s
 with the agent: the collision and docked differences with Newcombe's interval, and the starts where
 the trees collide and the agent does not ("tree only") or the other way round.
 
-Usage: python bench/bench_adversarial.py --data-dir DATA [--plain all=dagger-ort:3]
+Usage: python bench/bench_adversarial.py [--data-dir data] [--plain all=dagger-ort:3]
 [--adversarial all=dagger-adv-ort:3] [--basin-episodes 1000] [--random-episodes 10000]
 [--collision-margin 0.005] [--docked-margin 0.01] [--jobs 2]
 """
@@ -30,6 +30,7 @@ import pandas as pd
 
 from dockxai.agent.policy import load_policy, use_one_thread
 from dockxai.distillation.docking import FAILURE_JITTER
+from dockxai.errors import DockxaiError
 from dockxai.evaluation.closed_loop import sail
 from dockxai.evaluation.depth_choice import Margins, Outcome, paired_verdict
 from dockxai.evaluation.metrics import rate_summary
@@ -84,7 +85,7 @@ def points(low: float, diff: float, high: float) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data-dir", type=Path, required=True)
+    parser.add_argument("--data-dir", type=Path, default=Path("data"))
     parser.add_argument("--plain", default="all=dagger-ort:3")
     parser.add_argument("--adversarial", default="all=dagger-adv-ort:3")
     parser.add_argument("--phase", default="LP4")
@@ -99,11 +100,18 @@ def main() -> None:
     args = parser.parse_args()
 
     data = DataDir(args.data_dir)
+    library = ModelLibrary(data)
+    try:
+        plain = library.controller(args.plain, name="plain")
+        adversarial = library.controller(args.adversarial, name="adversarial")
+    except DockxaiError as error:  # `make bench` runs every bench: without the runs there is nothing to compare
+        print(f"skipped: {error} (needs `make all`, then `dockxai dagger --model ort --depth 3 --adversarial 0.5`)")
+        return
+    if not (data.root / "falsify").is_dir():
+        print(f"skipped: no {data.root / 'falsify'} (needs `make all`, whose falsify runs write it)")
+        return
     agent = load_policy(None)
     use_one_thread()
-    library = ModelLibrary(data)
-    plain = library.controller(args.plain, name="plain")
-    adversarial = library.controller(args.adversarial, name="adversarial")
     groups = [Configuration("agent"), plain, adversarial]
     labels = {"agent": "agent", "plain": args.plain, "adversarial": args.adversarial}
 
