@@ -91,7 +91,7 @@ def _whole_numbers(name: str) -> Any:
 class Config(MarginSettings):
     """The grid of candidates, their DAgger runs and the closed loops that judge them."""
 
-    learners: tuple[str, ...] = ("ort",)
+    learners: tuple[str, ...] = ("ort", "sr")
     """Comma list of learners: ort, lmt (trees of every --depths x --leaf-features), sr (formulas of every --lengths)."""
     depths: tuple[int, ...] = field(default=(2, 3), metadata=_whole_numbers("depths"))
     """Comma list of tree depths."""
