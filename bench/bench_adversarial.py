@@ -128,6 +128,9 @@ def main() -> None:
         print(f"{labels[g.name]:<28} {int(o.collided.sum()):>6} {percent(rate_summary(o.collided)):>29}")
     d = paired_difference(outcome(frame, "adversarial").collided, outcome(frame, "plain").collided)
     print(f"adversarial - plain, paired: {points(d['diff_low'], d['diff'], d['diff_high'])}")
+    plain_collisions = int(outcome(frame, "plain").collided.sum())
+    if plain_collisions:
+        print(f"adversarial / plain collisions: {outcome(frame, 'adversarial').collided.sum() / plain_collisions:.3f}")
     print(f"(basins: {time.perf_counter() - started:.1f} s)")
 
     started = time.perf_counter()
