@@ -41,12 +41,16 @@ ROOT = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
 MODEL, EPISODE, T = "dagger-ort:f3:3", 3, 120
 
-PARTS = r'''
+TIMER = r'''
 import json, sys, time
 clock = time.perf_counter
 marks = [("start", clock())]
 def mark(name):
     marks.append((name, clock()))
+'''
+"""The opening of both timed scripts: `mark(name)` records the time since the last mark."""
+
+PARTS = TIMER + r'''
 import dockxai.cli
 mark("import the command line")
 import numpy as np
@@ -84,12 +88,7 @@ mark("render the text")
 print(json.dumps([[name, b - a] for (_, a), (name, b) in zip(marks, marks[1:])]))
 '''
 
-LIBRARY = r'''
-import json, sys, time
-clock = time.perf_counter
-marks = [("start", clock())]
-def mark(name):
-    marks.append((name, clock()))
+LIBRARY = TIMER + r'''
 from dataclasses import replace
 import numpy as np
 import pandas

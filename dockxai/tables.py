@@ -386,6 +386,12 @@ TABLES: dict[str, TableSpec] = {
 """Every table of the data directory by name, in the order of docs/schemas.md."""
 
 _START = Columns(("x", "y", "psi", "u"), "float", "start pose (m, m, rad) and surge speed (m/s); v = r = 0")
+_SCORE = column("score", "float", "robustness score: negative exactly when the episode failed")
+_CLEARANCE = column("clearance", "float", "least clearance to land over the episode, in clearance tolerances")
+_FAILED = column("failed", "bool", "collision, or (failure `any`) not docked at the end")
+_COLLIDED = column("collided", "bool", "the hull touched land")
+_DOCKED = column("docked", "bool", "the episode ended docked")
+_UNIT_POINT = Columns(("z0", "z1", "z2", "z3"), "float", "the start as a point of the unit cube (along, off, heading, surge)")
 
 _FALSIFY_TABLES: dict[str, TableSpec] = {
     "falsify_rollouts": TableSpec(
@@ -395,14 +401,14 @@ _FALSIFY_TABLES: dict[str, TableSpec] = {
          column("phase", "str", "what proposed it: design, explore, cmaes, bridge or estimate"),
          column("run", "int", "CMA-ES run (bridge: the run after which it was checked); -1 for Sobol and estimate draws"),
          _START,
-         column("score", "float", "robustness score: negative exactly when the episode failed"),
-         column("clearance", "float", "least clearance to land over the episode, in clearance tolerances"),
+         _SCORE,
+         _CLEARANCE,
          column("docking", "float", "docking term of the final state (1 - error in tolerances; -ln error past 1)"),
-         column("failed", "bool", "collision, or (failure `any`) not docked at the end"),
-         column("collided", "bool", "the hull touched land"), column("docked", "bool", "the episode ended docked"),
+         _FAILED,
+         _COLLIDED, _DOCKED,
          column("basin", "int", "failure basin, -1 for a passing start (estimate draws: the basin within its radius)"),
          column("weight", "float", "importance weight p / q of an estimate draw; NaN for the search's rollouts"),
-         Columns(("z0", "z1", "z2", "z3"), "float", "the start as a point of the unit cube (along, off, heading, surge)")),
+         _UNIT_POINT),
         unique=("rollout",), choices=(("phase", ("design", "explore", "cmaes", "bridge", "estimate")),),
     ),
     "falsify_summary": TableSpec(
@@ -435,13 +441,13 @@ _FALSIFY_TABLES: dict[str, TableSpec] = {
         "The baseline: one row per uniform random start (as many as the search sailed), on the search's score.",
         (column("rollout", "int", "rollout number"), column("step", "int", "batch it was sailed in"),
          column("phase", "str", "random"), column("run", "int", "-1"), _START,
-         column("score", "float", "robustness score: negative exactly when the episode failed"),
-         column("clearance", "float", "least clearance to land over the episode, in clearance tolerances"),
+         _SCORE,
+         _CLEARANCE,
          column("docking", "float", "docking term of the final state"),
-         column("failed", "bool", "collision, or (failure `any`) not docked at the end"),
-         column("collided", "bool", "the hull touched land"), column("docked", "bool", "the episode ended docked"),
+         _FAILED,
+         _COLLIDED, _DOCKED,
          column("basin", "int", "failure basin of the baseline's own failures (the search's clustering), -1 passing"),
-         Columns(("z0", "z1", "z2", "z3"), "float", "the start as a point of the unit cube (along, off, heading, surge)")),
+         _UNIT_POINT),
         unique=("rollout",), choices=(("phase", ("random",)),),
     ),
     "falsify_basins": TableSpec(
