@@ -99,15 +99,20 @@ class Config(MarginSettings):
     """Comma list of the most states each leaf's linear model may use (0-9; 9: all nine)."""
     lengths: tuple[int, ...] = field(default=(5, 9, 15), metadata=_whole_numbers("lengths"))
     """Comma list of formula lengths in nodes (with --learners sr)."""
-    iterations: int = 5
-    """DAgger iterations per candidate after iteration 0 (plain imitation)."""
+    collision_margin: float = 0.005
+    """Paired test: the upper 95 % bound of (collision rate - the agent's) may be at most this (the sweep claims
+    parity at a resolution its 10,000 confirmation starts give, so its margins are half of evaluate's)."""
+    docked_margin: float = 0.01
+    """Paired test: the lower 95 % bound of (docked rate - the agent's) may be no lower than minus this."""
+    iterations: int = 20
+    """DAgger iterations per candidate after iteration 0 (plain imitation), as `dockxai dagger` runs them."""
     episodes: int = 100
     """New DAgger episodes rolled out per iteration."""
     seconds: int = 500
     """Length of every new DAgger episode (s)."""
     validation_seconds: int = 1000
     """Length of every closed-loop episode (s): DAgger's validation, the sweep's and the confirmation."""
-    dagger_validation_episodes: int = 200
+    dagger_validation_episodes: int = 1000
     """Starts on which each DAgger run chooses its kept iteration (its own stream, not the sweep's)."""
     validation_episodes: int = 5000
     """The sweep's validation starts, paired with the agent, on which the candidates are compared and chosen (sailing
