@@ -16,7 +16,7 @@ from dockxai.errors import DockxaiError
 from dockxai.evaluation import closed_loop as closed_loop_module
 from dockxai.evaluation.closed_loop import closed_loop, sail
 from dockxai.evaluation.depth_choice import Outcome
-from dockxai.evaluation.metrics import wilson_interval
+from dockxai.evaluation.metrics import independent_difference_interval, wilson_interval
 from dockxai.evaluation.models import ActionModel, Configuration, GroupedController, ModelLibrary
 from dockxai.layout import DataDir, ModelRef
 from dockxai.simulation.phases import start_region
@@ -363,3 +363,14 @@ def test_evaluate_full_and_sequential_agree_on_the_same_starts(agent, data_dir, 
         if name not in ("agent", "lmt:all"):
             assert row["passes"] == sequential_verdict(outcome_of(whole_outcomes, name), reference, design,
                                                        evaluate.Config().margins).passes
+
+
+@pytest.mark.parametrize(("first", "second"), [((12, 100), (2, 100)), ((10, 100), (2, 100)), ((0, 40), (3, 60)),
+                                               ((55, 70), (55, 70))])
+def test_independent_difference_interval_matches_statsmodels(first, second):
+    from statsmodels.stats.proportion import confint_proportions_2indep
+
+    difference, low, high = independent_difference_interval(*first, *second)
+    reference = confint_proportions_2indep(*first, *second, method="newcomb", compare="diff")
+    assert difference == pytest.approx(first[0] / first[1] - second[0] / second[1])
+    np.testing.assert_allclose((low, high), reference, atol=1e-12)

@@ -727,3 +727,35 @@ def test_the_falsify_section_shows_the_falsify_tables(tiny_study, run_cli):
     assert ("all=dagger-ort:1 has basins the agent lacks" if not all(shared)
             else "all=dagger-ort:1 has no basin the agent lacks") in sentence
     assert explained == len(read["all-dagger-ort-1", "basins"]) > 0
+
+
+def _dense_tree(leaves: int, outputs: int):
+    """A tree of `leaves` leaves (a chain: each split's right child splits again) whose leaves use
+    every state for every output."""
+    from dockxai.trees.structure import LEAF, TreeArrays
+
+    n = 2 * leaves - 1
+    left, right = np.full(n, LEAF), np.full(n, LEAF)
+    splits = np.arange(0, n - 1, 2)
+    left[splits], right[splits] = splits + 1, splits + 2
+    return TreeArrays(children_left=left, children_right=right, feature=np.where(left == LEAF, LEAF, 0),
+                      threshold=np.where(left == LEAF, np.nan, 0.0), intercept=np.ones((n, outputs)),
+                      coef=np.ones((n, outputs, len(STATE_COLUMNS))), n_node_samples=np.ones(n, dtype=int))
+
+
+def test_thesis_front_points_follow_the_size_measure_and_table_4_10():
+    """The thesis' LMT (681 leaves for five actions) and five full ORTs of the Table 4.9 depths, counted
+    by the size measure every controller gets; their differences to the thesis' agent as statsmodels
+    gives Newcombe's unpaired interval."""
+    from statsmodels.stats.proportion import confint_proportions_2indep
+
+    from dockxai.report import thesis
+    from dockxai.trees.size import tree_size
+
+    lmt, orts = thesis.front_points()
+    assert lmt["size"] == tree_size(_dense_tree(681, 5))
+    assert orts["size"] == sum(tree_size(_dense_tree(2 ** d, 1)) for d in thesis.CHOSEN_DEPTHS.values())
+    for point, collisions in ((lmt, 12), (orts, 10)):
+        low, high = confint_proportions_2indep(collisions, 100, 2, 100, method="newcomb", compare="diff")
+        assert point["diff"] == pytest.approx((collisions - 2) / 100)
+        assert (point["low"], point["high"]) == pytest.approx((low, high), abs=1e-12)

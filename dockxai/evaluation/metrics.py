@@ -23,6 +23,20 @@ def wilson_interval(successes: int, trials: int, confidence: float = 0.95) -> tu
     return (low, high)
 
 
+def independent_difference_interval(successes1: int, trials1: int, successes2: int, trials2: int,
+                                    confidence: float = 0.95) -> tuple[float, float, float]:
+    """(difference, low, high) of rate 1 - rate 2 from two independent samples (no pairing of
+    episodes): Newcombe's hybrid score interval (Statistics in Medicine 17:873, 1998, method 10),
+    the two Wilson intervals combined; (nan, nan, nan) when a sample is empty."""
+    if trials1 <= 0 or trials2 <= 0:
+        return (math.nan, math.nan, math.nan)
+    p1, p2 = successes1 / trials1, successes2 / trials2
+    l1, u1 = wilson_interval(successes1, trials1, confidence)
+    l2, u2 = wilson_interval(successes2, trials2, confidence)
+    difference = p1 - p2
+    return (difference, difference - math.hypot(p1 - l1, u2 - p2), difference + math.hypot(u1 - p1, p2 - l2))
+
+
 def regression_scores(y_true: np.ndarray, y_predicted: np.ndarray) -> dict[str, float]:
     """MAE, MSE and R^2 by scikit-learn. Several outputs (columns) are pooled: MAE and MSE over
     every entry, R^2 as 1 - total squared error / total variance (`variance_weighted`)."""

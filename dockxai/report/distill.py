@@ -2,8 +2,9 @@
 
 Shown only when `distill/front.parquet` exists (the sweep is not part of every study): the front as
 a table and a figure (size on a log axis against the paired collision difference with its
-interval; the agent at its size and difference 0, and the plain-imitation and DAgger trees that
-`evaluate` sailed, `ort:all:<d>` and `dagger-ort:all:<d>`, on its own evaluation starts), the
+interval; the agent at its size and difference 0, the plain-imitation and DAgger trees that
+`evaluate` sailed, `ort:all:<d>` and `dagger-ort:all:<d>`, on its own evaluation starts, and the
+thesis' LMT and five ORTs against the thesis' agent, `dockxai.report.thesis.front_points`), the
 confirmation of the chosen candidate, and the chosen controller printed as `dockxai export ...
 --format text` prints it (`dockxai.codegen.to_text`).
 """
@@ -79,7 +80,7 @@ def reference_points(data: DataDir, kinds: tuple[str, ...]) -> list[dict]:
 
 def distill_section(document: Document, data: DataDir) -> None:
     """The front, its figure, the confirmation and the chosen controller whole; nothing without the front."""
-    from dockxai.report import figures
+    from dockxai.report import figures, thesis
 
     table = data.table("distill_front")
     if not table.exists():
@@ -101,11 +102,14 @@ def distill_section(document: Document, data: DataDir) -> None:
         f"docked margin ({margins}); the chosen one is the smallest that is."))
     document.add(Table(front_frame(front), "The size-safety front (distill/front.parquet)", digits=0))
     references = {"plain imitation (ort:all:d)": reference_points(data, ("ort",)),
-                  "DAgger, all states per leaf (dagger-ort:all:d)": reference_points(data, ("dagger-ort",))}
+                  "DAgger, all states per leaf (dagger-ort:all:d)": reference_points(data, ("dagger-ort",)),
+                  "the thesis against its agent (unpaired, 100 episodes each)": thesis.front_points()}
     path = figures.size_front(front, agent_size, references, data.report_figure("distill_front"))
     document.add(Figure(path.name, "Size (log axis) against the paired collision difference to the agent, with its 95 % "
                                    "interval; the candidates on the validation starts, plain imitation (ort:all:d) and "
-                                   "the DAgger trees of `dockxai dagger` (dagger-ort:all:d) on evaluate's starts"))
+                                   "the DAgger trees of `dockxai dagger` (dagger-ort:all:d) on evaluate's starts; the "
+                                   "thesis' LMT and five ORTs (Table 4.10; the ORTs' size is the bound of full trees of "
+                                   "the Table 4.9 depths) against the thesis' agent, unpaired"))
     confirmation = data.table("distill_confirmation").read_if_present()
     chosen = front[front["chosen"]]
     if chosen.empty:

@@ -124,8 +124,9 @@ def size_front(front, agent_size: int | None, references: dict[str, list[dict]],
     """Size (numbers, log axis) against the paired collision difference to the agent (pp, with 95 %
     intervals) of every candidate of `distill/front.parquet`; the Pareto-optimal ones joined, the
     chosen one starred, the collision margin as a line; the agent at its size and 0; each series of
-    `references` (label -> points with size, diff, low, high) as crosses."""
-    figure, ax = plt.subplots(figsize=(7.5, 4.5))
+    `references` (label -> points with size, diff, low, high, and an optional `note` written beside
+    the point) as crosses."""
+    figure, ax = plt.subplots(figsize=(7.5, 6.0))
     markers = {"ort": "o", "lmt": "s", "sr": "^"}
     for learner, rows in front.groupby("learner", sort=False):
         diff = 100 * rows["collision_diff"].to_numpy()
@@ -143,6 +144,10 @@ def size_front(front, agent_size: int | None, references: dict[str, list[dict]],
         diff = np.array([100 * p["diff"] for p in points])
         errors = [diff - [100 * p["low"] for p in points], [100 * p["high"] for p in points] - diff]
         ax.errorbar([p["size"] for p in points], diff, yerr=errors, fmt="x", color=colour, capsize=3, label=label)
+        for k, (point, value) in enumerate(zip(points, diff)):
+            if "note" in point:  # alternately above and below, so that neighbours' notes do not overlap
+                ax.annotate(point["note"], (point["size"], value), textcoords="offset points",
+                            xytext=(-6, 6 if k % 2 == 0 else -12), ha="right", fontsize=7, color=colour)
     if agent_size is not None:
         ax.plot([agent_size], [0.0], marker="D", color="green", linestyle="none", label="agent")
     if len(front):
@@ -162,7 +167,7 @@ def size_front(front, agent_size: int | None, references: dict[str, list[dict]],
     ax.set_xlabel("size (numbers a reader holds; log axis)")
     ax.set_ylabel("collisions - agent (pp, paired 95 %; linear within ±2)")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)
     ax.set_title("Size against safety")
     return save_figure(figure, path)
 

@@ -5,6 +5,8 @@ They come from the thesis' own agent and data: a reference, not a target to matc
 
 from __future__ import annotations
 
+from dockxai import ACTION_COLUMNS, STATE_COLUMNS
+
 THESIS_EPISODES = 100
 """Episodes behind each closed-loop rate of the thesis (its Tables 4.2, 4.4 and 4.10)."""
 
@@ -39,3 +41,34 @@ SUMMARY = {
 
 NNRT_F3 = {"r2": 0.7547, "mae": 0.1476}
 """Section 4.4: the best NNRT for f3 (it did not converge)."""
+
+LMT_LEAVES = 681
+"""Section 3.4.1: leaves of the thesis' LMT, one tree whose leaves predict all five actions."""
+
+
+def _tree_size(splits: int, leaves: int, outputs: int = 1) -> int:
+    """The size measure of `dockxai.evaluation.size` for a tree whose every leaf holds, per output,
+    an intercept and a coefficient of each state: 2 per split, (1 + states) per leaf and output."""
+    return 2 * splits + leaves * outputs * (1 + len(STATE_COLUMNS))
+
+
+def front_points() -> list[dict]:
+    """The thesis' two controllers of the whole agent as points of the size-safety figure: size,
+    and the collision rate minus its agent's (Table 4.10) with Newcombe's interval for independent
+    samples of THESIS_EPISODES episodes each (its controllers and its agent did not sail paired starts).
+
+    The LMT's size assumes dense leaves (the thesis reports its leaves, not their nonzero
+    coefficients); the five ORTs' size is a bound: full trees of the Table 4.9 depths with dense
+    leaves (its leaves may be fewer, Table 4.3 shows a zero coefficient).
+    """
+    from dockxai.evaluation.metrics import independent_difference_interval
+
+    agent = round(SUMMARY["agent"]["failure"] * THESIS_EPISODES)
+    sizes = {"thesis LMT": _tree_size(LMT_LEAVES - 1, LMT_LEAVES, outputs=len(ACTION_COLUMNS)),
+             "thesis five ORTs (size at most)": sum(_tree_size(2 ** d - 1, 2 ** d) for d in CHOSEN_DEPTHS.values())}
+    points = []
+    for (name, size), controller in zip(sizes.items(), ("lmt", "five ORTs")):
+        collisions = round(SUMMARY[controller]["failure"] * THESIS_EPISODES)
+        diff, low, high = independent_difference_interval(collisions, THESIS_EPISODES, agent, THESIS_EPISODES)
+        points.append({"name": name, "size": size, "diff": diff, "low": low, "high": high, "note": name})
+    return points
