@@ -234,6 +234,8 @@ def test_the_report_shows_the_front_as_the_parquet_holds_it_and_the_chosen_contr
     (shown,) = _markdown_table(markdown, "The chosen controller on confirmation starts")
     assert shown["controller"] == confirmation["controller"] and int(shown["starts"]) == confirmation["episodes"]
     assert shown["agent collisions"] == f"{100 * confirmation['agent_collision_rate']:.2f} %"
+    verdict = "is as safe as the agent" if confirmation["passes"] else "is not as safe as the agent"
+    assert f"the chosen controller ({int(confirmation['size']):,} numbers) {verdict}" in markdown
     assert (folder / "report" / "distill_front.png").stat().st_size > 5_000
     chosen = confirmation["controller"]
     code, _, err = run_cli("--data-dir", str(folder), "export", chosen, "--format", "text", "--out",

@@ -130,6 +130,13 @@ def distill_section(document: Document, data: DataDir) -> None:
             "as safe as the agent": "yes" if row["passes"] else "no"}]),
             "The chosen controller on confirmation starts of a seed stream of their own (distill/confirmation.parquet)",
             digits=0))
+        document.add(Paragraph(
+            f"On the confirmation starts the chosen controller ({int(row['size']):,} numbers) is as safe as the agent: "
+            "its claim holds on starts that chose nothing." if row["passes"] else
+            f"On the confirmation starts the chosen controller ({int(row['size']):,} numbers) is not as safe as the "
+            "agent: it passed on the validation starts, as the smallest of the candidates that did, but its claim does "
+            "not hold on starts that chose nothing. Read the front as the sizes where safety comes close, not as a "
+            "controller to ship."))
     controller = str(chosen["controller"].iloc[0])
     text = controller_text(data, controller)
     if text is not None:
