@@ -93,10 +93,11 @@ class Config(MarginSettings):
 
     learners: tuple[str, ...] = ("ort", "sr")
     """Comma list of learners: ort, lmt (trees of every --depths x --leaf-features), sr (formulas of every --lengths)."""
-    depths: tuple[int, ...] = field(default=(2, 3), metadata=_whole_numbers("depths"))
+    depths: tuple[int, ...] = field(default=(1, 2, 3), metadata=_whole_numbers("depths"))
     """Comma list of tree depths."""
-    leaf_features: tuple[int, ...] = field(default=(2, 3, 9), metadata=_whole_numbers("leaf_features"))
-    """Comma list of the most states each leaf's linear model may use (0-9; 9: all nine)."""
+    leaf_features: tuple[int, ...] = field(default=(2, 3, 8), metadata=_whole_numbers("leaf_features"))
+    """Comma list of the most states each leaf's linear model may use (0-9; 9: all nine; the contact flag l is 0 on
+    almost every row, so 8 is about as many as a leaf can use)."""
     lengths: tuple[int, ...] = field(default=(5, 9, 15), metadata=_whole_numbers("lengths"))
     """Comma list of formula lengths in nodes (with --learners sr)."""
     collision_margin: float = 0.005
