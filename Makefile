@@ -132,8 +132,8 @@ $(FALSIFY_DAGGER): $(AGENT) $(DATA)/metrics/dagger_ort_$(DAGGER_DEPTH).parquet $
 $(REPORT): $(EVALUATION) $(FALSIFY_AGENT) $(FALSIFY_DAGGER) $(CODE)/report.stamp | $(STAMP)
 	$(call TIMED,report) $(DOCKXAI) report
 
-# The size sweep of DAgger-trained controllers (not part of `all`: about 40 min on 2 cores), then the
-# report again with its front and the chosen controller.
+# The size sweep of DAgger-trained controllers (not part of `all`: a DAgger run per candidate; its time is
+# in docs/benchmarks.md), then the report again with its front and the chosen controller.
 $(DISTILL): $(EPISODES) $(AGENT) $(CODE)/distill.stamp | $(STAMP)
 	$(call TIMED,distill) $(DOCKXAI) distill
 
