@@ -20,8 +20,8 @@ candidate passes, nothing is chosen and the confirmation table has no row.
 Every finished candidate (its files, its outcomes on the validation starts) is kept under
 `distill/checkpoint/`; a rerun with the same options and inputs trains only the others. A
 candidate whose five files were trained with the same DAgger settings, seed and inputs (their
-provenance says so) is not trained again but only sailed: a sweep that changes only how it
-judges (`--validation-episodes`, the margins, `--confirm-episodes`) reuses the models. With
+provenance says so) is not trained again but only sailed: a sweep that changes how it judges
+(`--validation-episodes`, the margins, `--confirm-episodes`) or widens the grid reuses the models. With
 `--scheduler` the fits and closed loops run on that Dask cluster, with the same files.
 """
 
