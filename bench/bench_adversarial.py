@@ -29,13 +29,13 @@ import numpy as np
 import pandas as pd
 
 from dockxai.agent.policy import load_policy, use_one_thread
-from dockxai.distillation.docking import FAILURE_JITTER
+from dockxai.distillation.docking import starts_near
 from dockxai.errors import DockxaiError
-from dockxai.evaluation.closed_loop import sail
-from dockxai.evaluation.depth_choice import Margins, Outcome, paired_verdict
+from dockxai.evaluation.closed_loop import outcome_of, sail
+from dockxai.evaluation.depth_choice import Margins, paired_verdict
 from dockxai.evaluation.metrics import rate_summary
 from dockxai.evaluation.models import Configuration, ModelLibrary
-from dockxai.evaluation.paired import paired_difference
+from dockxai.evaluation.paired import PairedTable, paired_difference
 from dockxai.falsification.region import search_region
 from dockxai.layout import DataDir
 from dockxai.simulation.phases import start_region
@@ -61,18 +61,8 @@ def failing_points(folder: Path) -> tuple[np.ndarray, list[str]]:
 
 
 def basin_starts(folder: Path, phase: str, n: int, seed: int):
-    region = search_region(phase)
     pool, used = failing_points(folder)
-    rng = np.random.default_rng(seed)
-    chosen = pool[rng.integers(len(pool), size=n)]
-    moved = chosen + rng.normal(0.0, FAILURE_JITTER, size=chosen.shape)
-    points = np.where(region.feasible(moved)[:, None], moved, chosen)
-    return region.starts(points), used, len(pool)
-
-
-def outcome(frame: pd.DataFrame, name: str) -> Outcome:
-    rows = frame[frame["configuration"] == name].sort_values("episode")
-    return Outcome(rows["collided"].to_numpy(bool), rows["docked"].to_numpy(bool))
+    return starts_near(pool, search_region(phase), np.random.default_rng(seed), n), used, len(pool)
 
 
 def percent(rate: dict) -> str:
@@ -124,29 +114,29 @@ def main() -> None:
     frame = sail(agent, groups, eta, nu, target, args.seconds, quiet=True, description="basins", jobs=args.jobs)
     print(f"\n{'controller':<28} {'collided on the basin starts':>36}")
     for g in groups:
-        o = outcome(frame, g.name)
+        o = outcome_of(frame, g.name)
         print(f"{labels[g.name]:<28} {int(o.collided.sum()):>6} {percent(rate_summary(o.collided)):>29}")
-    d = paired_difference(outcome(frame, "adversarial").collided, outcome(frame, "plain").collided)
+    d = paired_difference(outcome_of(frame, "adversarial").collided, outcome_of(frame, "plain").collided)
     print(f"adversarial - plain, paired: {points(d['diff_low'], d['diff'], d['diff_high'])}")
-    plain_collisions = int(outcome(frame, "plain").collided.sum())
+    plain_collisions = int(outcome_of(frame, "plain").collided.sum())
     if plain_collisions:
-        print(f"adversarial / plain collisions: {outcome(frame, 'adversarial').collided.sum() / plain_collisions:.3f}")
+        print(f"adversarial / plain collisions: {outcome_of(frame, 'adversarial').collided.sum() / plain_collisions:.3f}")
     print(f"(basins: {time.perf_counter() - started:.1f} s)")
 
     started = time.perf_counter()
     eta, nu, target = start_region(args.phase).sample(np.random.default_rng(args.random_seed), args.random_episodes)
     frame = sail(agent, groups, eta, nu, target, args.seconds, quiet=True, description="random", jobs=args.jobs)
-    reference = outcome(frame, "agent")
+    reference = outcome_of(frame, "agent")
     print(f"\n{args.random_episodes} random starts of {args.phase} (seed {args.random_seed}), paired with the agent "
           f"(collided {percent(rate_summary(reference.collided))}, docked {percent(rate_summary(reference.docked))})")
     print(f"{'controller':<28} {'collided':>24} {'collision diff':>28} {'docked diff':>28} "
           f"{'tree only':>10} {'agent only':>10} {'passes':>7}")
     margins = Margins(collision=args.collision_margin, docked=args.docked_margin)
     for g in groups[1:]:
-        o = outcome(frame, g.name)
+        o = outcome_of(frame, g.name)
         verdict = paired_verdict(o, reference, margins)
-        tree_only = int((o.collided & ~reference.collided).sum())
-        agent_only = int((reference.collided & ~o.collided).sum())
+        pairs = PairedTable.of(o.collided, reference.collided)
+        tree_only, agent_only = pairs.b, pairs.c
         print(f"{labels[g.name]:<28} {percent(rate_summary(o.collided)):>24} "
               f"{points(verdict['collision_diff_low'], verdict['collision_diff'], verdict['collision_diff_high']):>28} "
               f"{points(verdict['docked_diff_low'], verdict['docked_diff'], verdict['docked_diff_high']):>28} "

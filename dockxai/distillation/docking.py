@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -12,6 +13,9 @@ from dockxai import ACTION_COLUMNS, POSE_COLUMNS, STATE_COLUMNS
 from dockxai.distillation.criticality import CriticalityConfig, episode_criticality, proximity
 from dockxai.simulation.phases import StartRegion, start_region
 from dockxai.simulation.rollout import Controller, Rollout, rollout
+
+if TYPE_CHECKING:
+    from dockxai.falsification.region import SearchRegion
 
 Starts = tuple[np.ndarray, np.ndarray, np.ndarray]
 """(eta (n, 3), nu (n, 3), target (n, 3)) as `StartRegion.sample` draws them."""
@@ -79,12 +83,8 @@ class DockingEnvironment:
         failing = rows["failed"].to_numpy(bool)
         pool = result.points[failing] if failing.any() else \
             result.points[np.argsort(rows["score"].to_numpy(float), kind="stable")[: max(1, len(rows) // 10)]]
-        chosen = pool[rng.integers(len(pool), size=n)]
-        moved = chosen + rng.normal(0.0, FAILURE_JITTER, size=chosen.shape)
-        keep = box.feasible(moved)
-        points = np.where(keep[:, None], moved, chosen)
-        eta, nu, target = box.starts(points)
-        return (eta, nu, target), {"rollouts": len(rows), "failures": int(failing.sum()), "basins": result.basins}
+        return starts_near(pool, box, rng, n), {"rollouts": len(rows), "failures": int(failing.sum()),
+                                                "basins": result.basins}
 
     def weigh(self, kind: str, rows: pd.DataFrame, expert: Controller, rng: np.random.Generator) -> np.ndarray:
         """Raw importance of each row: "criticality" (rollout estimate) or "proximity" (d_obs)."""
@@ -93,3 +93,11 @@ class DockingEnvironment:
         if kind == "proximity":
             return proximity(rows["d_obs"].to_numpy(dtype=float))
         raise ValueError(f"unknown weighting '{kind}'; valid: criticality, proximity")
+
+
+def starts_near(pool: np.ndarray, box: SearchRegion, rng: np.random.Generator, n: int) -> Starts:
+    """n starts drawn with replacement from the unit-cube points `pool` of the search region `box`,
+    each moved by a normal step of `FAILURE_JITTER` (kept where it stays a start of the phase)."""
+    chosen = pool[rng.integers(len(pool), size=n)]
+    moved = chosen + rng.normal(0.0, FAILURE_JITTER, size=chosen.shape)
+    return box.starts(np.where(box.feasible(moved)[:, None], moved, chosen))

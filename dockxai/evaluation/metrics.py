@@ -30,11 +30,19 @@ def independent_difference_interval(successes1: int, trials1: int, successes2: i
     the two Wilson intervals combined; (nan, nan, nan) when a sample is empty."""
     if trials1 <= 0 or trials2 <= 0:
         return (math.nan, math.nan, math.nan)
-    p1, p2 = successes1 / trials1, successes2 / trials2
-    l1, u1 = wilson_interval(successes1, trials1, confidence)
-    l2, u2 = wilson_interval(successes2, trials2, confidence)
+    return newcombe_interval(successes1 / trials1, wilson_interval(successes1, trials1, confidence),
+                             successes2 / trials2, wilson_interval(successes2, trials2, confidence))
+
+
+def newcombe_interval(p1: float, interval1: tuple[float, float], p2: float, interval2: tuple[float, float],
+                      phi: float = 0.0) -> tuple[float, float, float]:
+    """(p1 - p2, low, high): Newcombe's method 10, the two rates' Wilson intervals combined, with
+    the correlation `phi` of paired outcomes (0 for independent samples)."""
+    (l1, u1), (l2, u2) = interval1, interval2
+    delta = math.sqrt(max((p1 - l1) ** 2 - 2 * phi * (p1 - l1) * (u2 - p2) + (u2 - p2) ** 2, 0.0))
+    epsilon = math.sqrt(max((u1 - p1) ** 2 - 2 * phi * (u1 - p1) * (p2 - l2) + (p2 - l2) ** 2, 0.0))
     difference = p1 - p2
-    return (difference, difference - math.hypot(p1 - l1, u2 - p2), difference + math.hypot(u1 - p1, p2 - l2))
+    return (difference, difference - delta, difference + epsilon)
 
 
 def regression_scores(y_true: np.ndarray, y_predicted: np.ndarray) -> dict[str, float]:

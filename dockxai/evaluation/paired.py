@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dockxai.evaluation.metrics import wilson_interval
+from dockxai.evaluation.metrics import newcombe_interval, wilson_interval
 
 
 @dataclass(frozen=True)
@@ -61,14 +61,10 @@ def paired_difference_interval(table: PairedTable, confidence: float = 0.95) -> 
     n = table.n
     if n == 0:
         return (math.nan, math.nan, math.nan)
-    p1, p2 = (table.a + table.b) / n, (table.a + table.c) / n
-    l1, u1 = wilson_interval(table.a + table.b, n, confidence)
-    l2, u2 = wilson_interval(table.a + table.c, n, confidence)
-    phi = _phi(table)
-    delta = math.sqrt(max((p1 - l1) ** 2 - 2 * phi * (p1 - l1) * (u2 - p2) + (u2 - p2) ** 2, 0.0))
-    epsilon = math.sqrt(max((u1 - p1) ** 2 - 2 * phi * (u1 - p1) * (p2 - l2) + (p2 - l2) ** 2, 0.0))
-    difference = p1 - p2
-    return (difference, max(-1.0, difference - delta), min(1.0, difference + epsilon))
+    first, second = table.a + table.b, table.a + table.c
+    difference, low, high = newcombe_interval(first / n, wilson_interval(first, n, confidence), second / n,
+                                              wilson_interval(second, n, confidence), _phi(table))
+    return (difference, max(-1.0, low), min(1.0, high))
 
 
 def paired_difference(first: np.ndarray, second: np.ndarray, confidence: float = 0.95) -> dict[str, float]:
