@@ -163,12 +163,19 @@ def _dagger_columns() -> tuple[Columns, ...]:
         column("docked", "int", "episodes that ended docked"),
         Columns(("docked_rate", "docked_low", "docked_high"), "float", "docked rate and its 95 % Wilson interval"),
         column("mean_time_to_dock", "float", "mean time to dock over the docked validation episodes (s; NaN if none)"),
+        Columns(("failure_episodes", "failure_collisions", "failure_docked"), "int",
+                "with `--adversarial`: the starts near failures on which every iteration is judged as well (those its "
+                "failure searches drew, and as many drawn by a search of the last iteration's trees), and of them the "
+                "episodes that hit land and that ended docked (0 without)",
+                "failure_episodes, failure_collisions, failure_docked"),
         Columns(("rollout_seconds", "label_seconds", "weight_seconds", "fit_seconds", "validation_seconds"), "float",
                 "wall time of the mixture rollout, the agent's labels, the state weights, the five fits and the "
                 "closed-loop validation (s; NaN where the iteration had no such step)",
                 "rollout_seconds ... validation_seconds"),
         column("kept", "bool", "the iteration whose trees were saved: fewest collisions, then most docked, then "
-                               "shortest mean time to dock, then the earliest"),
+                               "shortest mean time to dock, then the earliest; with `--adversarial`, most docked over "
+                               "the validation and the failure starts together, then fewest collisions over both, then "
+                               "as without"),
     )
 
 
@@ -199,6 +206,8 @@ TABLES: dict[str, TableSpec] = {
          column("docked", "bool", "the episode ended docked (for new episodes: under the mixture policy)"),
          column("source", "str", "`agent` (the collected episodes) or `iteration i`"),
          column("expert_acted", "bool", "the agent drove this second (always True for source `agent`)"),
+         column("failure_start", "bool", "with `--adversarial`: the episode started near a failure that its iteration's "
+                                         "search found (False for every other episode)"),
          column("raw_weight", "float", "the state's raw importance under `--weighting` (criticality or proximity); "
                                        "NaN with `--weighting none`")),
     ),

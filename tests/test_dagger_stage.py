@@ -259,6 +259,10 @@ def test_an_adversarial_run_is_its_own_model_kind_and_records_its_searches(tmp_p
     assert summary.config.kind == "dagger-adv-ort" and not data.dagger_metrics("ort", DEPTH).exists()
     aggregate = data.dagger_episodes("adv-ort", DEPTH).read()
     assert aggregate.loc[aggregate["source"] == "iteration 1", "episode"].nunique() == TINY["episodes"]
+    drawn = round(0.5 * TINY["episodes"])  # near failures, of iteration 1's episodes
+    assert aggregate.loc[aggregate["failure_start"], "episode"].nunique() == drawn
+    assert (table["failure_episodes"] == 2 * drawn).all()  # those, and as many from a search of the last trees
+    assert table["kept"].sum() == 1
     provenance = json.loads(data.model("dagger-adv-ort", "f3", DEPTH).read_text())["provenance"]
     assert provenance["parameters"]["adversarial"] == 0.5
     code, out, err = run_cli("--data-dir", str(tmp_path), "simulate", "--episodes", "2", "--seconds", "30",

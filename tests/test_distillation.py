@@ -304,6 +304,18 @@ def agent_episodes():
     return agent, environment, frame.drop(columns=["expert_acted", "source"])
 
 
+def test_the_starts_read_back_from_episode_rows_sail_the_same_episodes(agent_episodes):
+    agent, environment, frame = agent_episodes
+    starts = environment.sample_starts(np.random.default_rng(11), 30)  # the fixture's starts
+    first = frame[frame["t"] == 0].sort_values("episode")
+    again = environment.starts_of(first)
+    for original, read in zip(starts, again):
+        np.testing.assert_allclose(read, original, rtol=0, atol=1e-12)
+    sailed = environment.rollout(agent.policy.act, again, 400, record=False)
+    assert sailed.collided.tolist() == frame.groupby("episode")["collided"].first().tolist()
+    assert sailed.docked.tolist() == frame.groupby("episode")["docked"].first().tolist()
+
+
 def test_criticality_is_higher_near_the_quay_than_in_open_water(agent_episodes):
     agent, environment, frame = agent_episodes
     rng = np.random.default_rng(0)
@@ -358,6 +370,39 @@ def test_docking_run_end_to_end(agent_episodes):
 
 # ---------------------------------------------------------------------------------------------
 # Choosing the iteration
+
+
+def test_an_adversarial_run_keeps_the_iteration_that_fares_best_near_the_failures_its_searches_drew():
+    from dockxai.distillation import ModelController
+
+    plant = FailingPlant(start=1.45)  # the far end of the toy's starts, where a weak tree fails first
+    initial = expert_dataset(plant, deadbeat_expert, 20, TOY.seconds, seed=1, splits=(14, 2, 4))
+    config = replace(TOY, iterations=2, adversarial=0.4)
+    result = dagger(initial, deadbeat_expert, depth_one_tree(), plant, config)
+    # Every iteration's search plus one of the last iteration's trees, which no iteration searched.
+    assert len(plant.searched) == config.iterations + 1
+    per_iteration = round(config.adversarial * config.episodes)
+    table = result.table
+    assert (table["failure_episodes"] == per_iteration * (config.iterations + 1)).all()
+    for i, models in enumerate(result.iteration_models):  # the counts are the iterations' own trees from there
+        outcome = plant.rollout(ModelController(models, ["x"], ["u"]), np.full(per_iteration, 1.45), config.judged_seconds)
+        assert table.loc[i, "failure_docked"] == per_iteration * (config.iterations + 1) * outcome.docked.mean()
+        assert table.loc[i, "failure_collisions"] == per_iteration * (config.iterations + 1) * outcome.collided.mean()
+    assert result.kept_iteration == select_iteration(table)
+
+
+def test_selection_near_failures_puts_docking_first_over_both_sets_of_starts():
+    table = pd.DataFrame({
+        "iteration": [0, 1, 2, 3],
+        "collisions": [1, 0, 2, 2],
+        "docked": [190, 20, 195, 195],
+        "mean_time_to_dock": [300.0, 300.0, 310.0, 300.0],
+        "failure_collisions": [40, 5, 30, 30],
+        "failure_docked": [100, 10, 100, 100],
+    })
+    # 1 collides least on both sets but hardly docks; 2 and 3 dock most and tie on collisions, 3 docks sooner.
+    assert select_iteration(table) == 3
+    assert select_iteration(table.drop(columns=["failure_collisions", "failure_docked"])) == 1
 
 
 def test_selection_rule():
@@ -434,12 +479,19 @@ def test_a_capped_learner_fits_on_max_rows_and_a_warm_one_on_a_copy_of_the_last_
 class FailingPlant(UnstablePlant):
     """The toy plant whose failure search returns the starts nearest the wall, and says so."""
 
+    def __init__(self, start: float = 0.99) -> None:
+        self.start, self.searched = start, []
+
     def failure_starts(self, controller, rng, n, seconds, budget):
         self.asked = (n, seconds, budget)
-        return np.full(n, 0.99), {"rollouts": budget, "failures": 3, "basins": 1}
+        self.searched.append(controller)
+        return np.full(n, self.start), {"rollouts": budget, "failures": 3, "basins": 1}
 
     def join(self, parts):
         return np.concatenate(parts)
+
+    def starts_of(self, first):
+        return first["x"].to_numpy()
 
 
 def test_an_adversarial_iteration_starts_its_share_of_episodes_where_the_search_found_failures():
@@ -453,5 +505,7 @@ def test_an_adversarial_iteration_starts_its_share_of_episodes_where_the_search_
     assert len(starts) == 10 and np.all(starts[-3:] == 0.99) and not np.any(starts[:-3] == 0.99)
     row = result.table.set_index("iteration").loc[1]
     assert (row["adversarial_rollouts"], row["adversarial_failures"], row["adversarial_basins"]) == (17, 3, 1)
+    assert new.groupby("episode")["failure_start"].first().sum() == 3
+    assert not result.aggregate.loc[result.aggregate["source"] != "iteration 1", "failure_start"].any()
     with pytest.raises(ValueError, match="adversarial"):
         DaggerConfig(adversarial=1.5)

@@ -115,7 +115,8 @@ class DaggerConfig:
     adversarial: float = 0.0
     """Share of each iteration's new episodes that start where the current models fail: the
     environment's `failure_starts` searches for failures (`adversarial_budget` rollouts) and draws
-    starts near them; the rest are random starts. 0: all random (plain DAgger)."""
+    starts near them; the rest are random starts. 0: all random (plain DAgger). With a share, the
+    kept iteration is also judged near failures (`failure_validation`)."""
     adversarial_budget: int = 256
     """Rollouts of each iteration's failure search (with `adversarial` > 0)."""
     evaluate_expert: bool = True
@@ -181,7 +182,8 @@ class Environment(Protocol):
     # a mapped closed loop roll them out in tasks. With `DaggerConfig.adversarial` > 0:
     # `failure_starts(controller, rng, n, seconds, budget) -> (starts, found)`, n starts where
     # the controller fails and a dict of what the search found (rollouts, failures, basins),
-    # and `join(list of starts)`, several sets of starts as one.
+    # `join(list of starts)`, several sets of starts as one, and `starts_of(rows)`, the starts of
+    # episodes read back from their rows at t = 0.
 
 
 @dataclass(frozen=True)
@@ -190,7 +192,8 @@ class DaggerProgress:
 
     iteration: int
     phase: str
-    """"expert", "rollout", "label", "weights", "fit" or "validate"."""
+    """"expert", "rollout", "falsify", "label", "weights", "fit", "validate" or (after the last
+    iteration of an adversarial run) "near failures"."""
     completed: int
     total: int
 
@@ -396,11 +399,33 @@ def _chunk_outcomes(environment: Environment, controller: Policy, seconds: int,
 
 def select_iteration(table: pd.DataFrame) -> int:
     """The kept iteration: fewest collisions, then most docked, then shortest mean time to dock
-    (none docked counts as longest), then the earliest iteration."""
-    time_to_dock = table["mean_time_to_dock"].fillna(math.inf)
-    order = np.lexsort((table["iteration"].to_numpy(), time_to_dock.to_numpy(),
-                        -table["docked"].to_numpy(), table["collisions"].to_numpy()))
-    return int(table["iteration"].iloc[order[0]])
+    (none docked counts as longest), then the earliest iteration.
+
+    A table with `failure_docked` and `failure_collisions` (an adversarial run, `failure_validation`)
+    ranks by the validation starts and the failure starts together: most docked (the fewest
+    failures of any kind, as the failure search counts them: a trees set that holds off the berth
+    collides rarely near failures but never docks), then fewest collisions, then as above."""
+    time_to_dock = table["mean_time_to_dock"].fillna(math.inf).to_numpy()
+    iteration, collisions, docked = (table[name].to_numpy() for name in ("iteration", "collisions", "docked"))
+    if {"failure_docked", "failure_collisions"} <= set(table.columns):
+        keys = (iteration, time_to_dock, collisions + table["failure_collisions"].to_numpy(),
+                -(docked + table["failure_docked"].to_numpy()))
+    else:
+        keys = (iteration, time_to_dock, -docked, collisions)
+    return int(table["iteration"].iloc[np.lexsort(keys)[0]])
+
+
+def failure_validation(environment: Environment, aggregate: pd.DataFrame, last: Policy, config: DaggerConfig,
+                       ) -> Any:
+    """The fixed starts near failures on which an adversarial run's iterations are also judged: the
+    starts that every iteration's failure search drew (the episodes marked `failure_start`, read back
+    through the environment's `starts_of`), and as many drawn by one more search of the last
+    iteration's models, which no iteration searched (its own stream, so a resumed run draws the same)."""
+    first = aggregate[aggregate["failure_start"].astype(bool) & (aggregate["t"] == 0)].sort_values("episode")
+    extra, _ = environment.failure_starts(last, _rng(config.seed, _FAILURES, config.iterations + 1),
+                                          int(round(config.adversarial * config.episodes)), config.judged_seconds,
+                                          config.adversarial_budget)
+    return environment.join([environment.starts_of(first), extra]) if len(first) else extra
 
 
 # ---------------------------------------------------------------------------------------------
@@ -480,6 +505,8 @@ def dagger(
             raise ValueError(f"cannot resume from iteration {resume.iteration} with {len(resume.records)} table rows "
                              f"and {len(resume.models)} model sets in a run of {config.iterations} iterations")
         aggregate, expert_summary = resume.aggregate, resume.expert
+        if "failure_start" not in aggregate.columns:  # a state written before episodes were marked
+            aggregate = aggregate.assign(failure_start=False)
         rows, iteration_models = list(resume.records), list(resume.models)
         models = iteration_models[-1]
     test = aggregate[aggregate["split"] == "test"]
@@ -523,6 +550,14 @@ def dagger(
             on_iteration(DaggerState(iteration, aggregate, list(rows), list(iteration_models), expert_summary))
 
     table = pd.DataFrame(rows)
+    if config.adversarial > 0:
+        near = failure_validation(environment, aggregate, ModelController(iteration_models[-1], states, actions), config)
+        judged = [closed_loop(environment, ModelController(models, states, actions), near, config.judged_seconds,
+                              _stepper(report, i, "near failures", config.judged_seconds), task_map)
+                  for i, models in enumerate(iteration_models)]
+        table["failure_episodes"] = [j["episodes"] for j in judged]
+        table["failure_collisions"] = [j["collisions"] for j in judged]
+        table["failure_docked"] = [j["docked"] for j in judged]
     kept = select_iteration(table)
     table["kept"] = table["iteration"] == kept
     return DaggerResult(table, aggregate, iteration_models[kept], kept, iteration_models, expert_summary)
@@ -543,6 +578,7 @@ def _initial_aggregate(initial: pd.DataFrame, states: list[str], actions: list[s
     aggregate = initial.reset_index(drop=True).copy()
     aggregate["expert_acted"] = True  # the expert drove every initial episode
     aggregate["source"] = AGENT_SOURCE
+    aggregate["failure_start"] = False
     return aggregate
 
 
@@ -571,6 +607,7 @@ def _aggregate_iteration(environment: Environment, expert: Policy, learner: Poli
     first_episode = int(aggregate["episode"].max()) + 1
     new = labelled_episodes(result, np.stack(mixture.choices), expert, splits, environment, first_episode,
                             f"iteration {iteration}")
+    new["failure_start"] = new["episode"] >= first_episode + config.episodes - from_failures
     report(DaggerProgress(iteration, "label", 1, 1))
     acted = result.alive[: config.seconds]
     return new, {

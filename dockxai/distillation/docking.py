@@ -59,6 +59,13 @@ class DockingEnvironment:
         """Several sets of starts as one, in order."""
         return tuple(np.concatenate([part[k] for part in parts]) for k in range(3))
 
+    def starts_of(self, first: pd.DataFrame) -> Starts:
+        """The starts of episodes read back from their first rows (t = 0, as `labelled_episodes` writes
+        them: the pose and the body velocities u, v, r), towards the region's target."""
+        eta = first[list(self.pose_columns)].to_numpy(dtype=float)
+        nu = first[["u", "v", "r"]].to_numpy(dtype=float)
+        return eta, nu, np.tile(self.region.target(), (len(first), 1))
+
     def failure_starts(self, controller: Controller | Callable[[int], Controller], rng: np.random.Generator, n: int,
                        seconds: int, budget: int) -> tuple[Starts, dict[str, int]]:
         """n starts where `controller` fails (a controller, or with `per_batch` a maker of one per

@@ -33,8 +33,11 @@ iteration's episodes each time, and refitting all of it made the late iterations
 
 `--adversarial SHARE` starts that share of each iteration's new episodes near failures of the
 current trees, found by a falsification search of the phase's box (`dockxai falsify`'s search,
-`--adversarial-budget` rollouts): the trees then learn in the states where they fail. Such a run
-writes its own kind, `dagger-adv-<model>`, and tables `dagger_adv-<model>_<d>`.
+`--adversarial-budget` rollouts): the trees then learn in the states where they fail. Its kept
+iteration is judged near failures too: every iteration's trees also sail the starts those searches
+drew (with as many from a search of the last iteration's trees), and the kept one docks most over
+both sets of starts, then collides least. Such a run writes its own kind, `dagger-adv-<model>`, and
+tables `dagger_adv-<model>_<d>`.
 
 While it runs, every finished iteration is kept under `dagger/<model>_<d>_checkpoint/`; a rerun
 with the same options and inputs (a larger `--iterations` included) resumes after the last one
@@ -86,7 +89,8 @@ DEPTH_LIMIT = ORT_DEPTH_LIMIT
 SR_SAMPLES = 5_000
 """Training rows the formula search of `--model sr` reads per fit (a seeded subset; fit-sr reads 10,000)."""
 PHASES = {"expert": "agent on the validation starts", "rollout": "mixture rollout", "label": "agent labels",
-          "weights": "state weights", "fit": "fitting the trees", "validate": "closed-loop validation"}
+          "weights": "state weights", "fit": "fitting the trees", "validate": "closed-loop validation",
+          "falsify": "failure search", "near failures": "judged near the failures"}
 """What each phase of `DaggerProgress` is called on the progress bar."""
 
 
@@ -132,8 +136,9 @@ class Config:
     action). Default: all nine."""
     adversarial: float = 0.0
     """Share of each iteration's new episodes (0-1) that start near failures of the current trees, found by a
-    falsification search of their start box (as `dockxai falsify`); the rest start at random. The trees are then
-    written as kind dagger-adv-<model>."""
+    falsification search of their start box (as `dockxai falsify`); the rest start at random. The kept iteration is then
+    chosen on the validation starts and on the starts near failures together, and the trees are written as kind
+    dagger-adv-<model>."""
     adversarial_budget: int = 256
     """Rollouts of each iteration's failure search (with --adversarial)."""
     warm_start: bool = True
@@ -454,8 +459,8 @@ def load_fitted(path: Path) -> Any:
 
 
 _ZERO_AT_START = ("new_episodes", "new_rows", "mixture_collisions", "mixture_docked", "adversarial_rollouts",
-                  "adversarial_failures", "adversarial_basins")
-"""Counts that iteration 0 (which rolls nothing out) has as 0."""
+                  "adversarial_failures", "adversarial_basins", "failure_episodes", "failure_collisions", "failure_docked")
+"""Counts that iteration 0 (which rolls nothing out) has as 0, and a run without --adversarial in its failure columns."""
 
 
 def _iteration_table(library_table: pd.DataFrame, models: list[dict[str, Any]], config: Config) -> pd.DataFrame:
@@ -504,7 +509,7 @@ class _ProgressView:
         self.phase = bar.add_task("starting", total=1, status="")
 
     def __call__(self, event: DaggerProgress) -> None:
-        unit = "s" if event.phase in ("expert", "rollout", "validate") else ""
+        unit = "s" if event.phase in ("expert", "rollout", "validate", "near failures") else ""
         self.bar.update(self.phase, description=f"iteration {event.iteration}: {PHASES.get(event.phase, event.phase)}",
                         completed=event.completed, total=max(event.total, 1),
                         status=f"{event.completed}/{event.total} {unit}".strip() if unit else "")
