@@ -12,7 +12,8 @@ DAgger (Ross, Gordon and Bagnell 2011) closes that gap by aggregation:
                   judge the new learner in closed loop on fixed validation starts
 
 and keeps the best iteration by closed loop (fewest collisions, then most docked, then shortest
-mean time to dock). VIPER (Bastani, Pu and Solar-Lezama 2018) also weights each state by how
+mean time to dock; an adversarial run also judges every iteration near the failures its searches
+found, `select_iteration`). VIPER (Bastani, Pu and Solar-Lezama 2018) also weights each state by how
 much the outcome depends on the action there (`dockxai.distillation.criticality`).
 
 Bookkeeping: new episodes go to train or validation whole (by episode); the test split stays the
