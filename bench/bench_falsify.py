@@ -10,6 +10,10 @@ to the first such failure (a trial that found none counts as never: the median i
 than half found one), the trials whose basins match the boxes one to one, failures of any kind
 found per 1000 rollouts and rollouts per second. With the agent as the base, failures outside the
 boxes are the agent's own (it runs aground from some starts near the shore), reported apart.
+Beside each table, the floor that no search can beat on average over where the boxes lie: a box
+changes nothing outside itself, so until a rollout lands in one every search sails as it would on
+the base alone, and each of its first m rollouts lands in a box placed at random over the feasible
+starts with probability at most the boxes' share.
 
 Safe: the stand-in base alone (`brake`, which never runs aground): failures reported and the
 least score.
@@ -91,6 +95,10 @@ def planted_table(base: str, boxes, trials: int, budget: int, design: int, secon
         print(f"{name:14s} {found.sum():>3d}/{trials:<3d} {_median(to_box):>14s} {_median(to_any):>14s} "
               f"{matched:>8d}/{trials:<6d} {np.mean(others):>13.1f} {1000 * failures / rollouts:>10.1f} "
               f"{rollouts / wall:>11.1f}")
+    share = sum(volume for _, volume in boxes)
+    print(f"floor of any search, boxes holding {share:.1%} of the starts placed at random over the feasible starts: "
+          f"P(found within m rollouts) <= m x {share:.1%}, so the median is at least {1 / (2 * share):.0f}; uniform "
+          f"sampling's median {np.log(2) / -np.log1p(-share):.0f}")
 
 
 def _median(values) -> str:
