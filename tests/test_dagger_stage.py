@@ -263,6 +263,7 @@ def test_an_adversarial_run_is_its_own_model_kind_and_records_its_searches(tmp_p
     assert aggregate.loc[aggregate["failure_start"], "episode"].nunique() == drawn
     assert (table["failure_episodes"] == 2 * drawn).all()  # those, and as many from a search of the last trees
     assert table["kept"].sum() == 1
+    assert f"near failures: collided / docked of {2 * drawn}" in " ".join(summary.output()[0].columns)
     provenance = json.loads(data.model("dagger-adv-ort", "f3", DEPTH).read_text())["provenance"]
     assert provenance["parameters"]["adversarial"] == 0.5
     code, out, err = run_cli("--data-dir", str(tmp_path), "simulate", "--episodes", "2", "--seconds", "30",

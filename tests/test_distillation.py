@@ -389,6 +389,10 @@ def test_an_adversarial_run_keeps_the_iteration_that_fares_best_near_the_failure
         assert table.loc[i, "failure_docked"] == per_iteration * (config.iterations + 1) * outcome.docked.mean()
         assert table.loc[i, "failure_collisions"] == per_iteration * (config.iterations + 1) * outcome.collided.mean()
     assert result.kept_iteration == select_iteration(table)
+    # A share too small to start any episode near failures searches nothing and judges as plain DAgger.
+    plant = FailingPlant(start=1.45)
+    few = dagger(initial, deadbeat_expert, depth_one_tree(), plant, replace(config, adversarial=0.01))
+    assert plant.searched == [] and "failure_docked" not in few.table.columns
 
 
 def test_selection_near_failures_puts_docking_first_over_both_sets_of_starts():

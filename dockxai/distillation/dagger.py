@@ -551,7 +551,7 @@ def dagger(
             on_iteration(DaggerState(iteration, aggregate, list(rows), list(iteration_models), expert_summary))
 
     table = pd.DataFrame(rows)
-    if config.adversarial > 0:
+    if round(config.adversarial * config.episodes) > 0:  # else no iteration searched for failures
         near = failure_validation(environment, aggregate, ModelController(iteration_models[-1], states, actions), config)
         judged = [closed_loop(environment, ModelController(models, states, actions), near, config.judged_seconds,
                               _stepper(report, i, "near failures", config.judged_seconds), task_map)

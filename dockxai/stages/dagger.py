@@ -268,20 +268,23 @@ class Summary:
         import numpy as np
 
         c = self.config
+        near = bool(c.adversarial) and bool(self.table["failure_episodes"].gt(0).any())
         rows = []
         for row in self.table.itertuples(index=False):
             steps = [row.rollout_seconds, row.label_seconds, row.weight_seconds, row.fit_seconds, row.validation_seconds]
+            judged = (f"{row.failure_collisions} / {row.failure_docked}",) if near else ()
             rows.append((str(row.iteration), f"{row.expert_probability:.3g}", str(row.rows),
                          *(f"{getattr(row, f'test_r2_{a}'):.3f}" for a in ACTION_COLUMNS),
                          rate(row.collision_rate, row.collision_low, row.collision_high),
                          rate(row.docked_rate, row.docked_low, row.docked_high), seconds(row.mean_time_to_dock),
-                         f"{row.fit_seconds:.0f}", f"{np.nansum(steps):.0f}", "kept" if row.kept else ""))
+                         *judged, f"{row.fit_seconds:.0f}", f"{np.nansum(steps):.0f}", "kept" if row.kept else ""))
         models = f"formulas of length {c.length}" if c.model == "sr" else f"trees of depth {c.depth}"
         title = (f"DAgger, five {c.kind} {models}: {c.validation_episodes} validation starts of "
                  f"{c.validation_seconds} s ({c.phase}), {c.episodes} new episodes of {c.seconds} s per iteration, "
                  f"beta {c.beta:g}, weighting {c.weighting}")
+        near_column = (f"near failures: collided / docked of {int(self.table['failure_episodes'].max())}",) if near else ()
         columns = ("iteration", "p agent", "rows", *(f"test R^2 {a}" for a in ACTION_COLUMNS), "collided [95 %]",
-                   "docked [95 %]", "dock (s)", "fit s", "iteration s", "")
+                   "docked [95 %]", "dock (s)", *near_column, "fit s", "iteration s", "")
         lines: Output = [ResultTable(title, columns, tuple(rows), labels=0)]
         if self.agent is not None:
             a = self.agent

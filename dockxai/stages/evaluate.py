@@ -206,7 +206,7 @@ def _run(config: Config, data: DataDir, quiet: bool, task_map: TaskMap | None) -
     eta, nu, target = region.sample(np.random.default_rng(config.seed), config.episodes)
     sailed = sail_sequential(agent, selected, eta, nu, target, config.seconds, quiet=quiet, description="closed loop",
                              design=config.design, margins=config.margins, full=config.full,
-                             always_full=_always_full(library, selected, chosen), task_map=task_map, jobs=config.jobs)
+                             always_full=always_full(library, selected, chosen), task_map=task_map, jobs=config.jobs)
     outcomes = sailed.outcomes
     results = summarize(outcomes, selected, margins=config.margins, stops=sailed.stops)
     pooled = {name: c for name, c in (("ort-five", five), ("sr-best", formulas)) if c is not None}
@@ -237,7 +237,7 @@ def _five_formulas(data: DataDir, library):
     return library.controller("all=sr:best", name=FIVE_FORMULAS)
 
 
-def _always_full(library, selected: list, chosen: pd.DataFrame) -> set[str]:
+def always_full(library, selected: list, chosen: pd.DataFrame) -> set[str]:
     """The configurations a choice or claim of the report rests on, which sail every start: the
     agent; every controller of five models (the uniform depths, DAgger's kept trees, the LMT, the
     five formulas, the chosen ORTs); each action's ORT at its searched and at its chosen depth;
