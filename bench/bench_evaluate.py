@@ -19,6 +19,12 @@ the same `--episodes`, `--evaluate-seconds` and `--jobs`, and prints their wall 
 episodes each sailed (all, and those where the agent drives some action: the costly ones), the
 verdicts that differ with both runs' intervals, and whether the sequential verdicts are the
 sequential test run on the full run's outcomes (they must be: both runs sail the same chunks).
+
+`--look-schedules` replays the sequential test offline under other looks, on the outcomes of a data
+directory whose evaluate sailed every configuration the full count (`dockxai evaluate --full`):
+per schedule, the episodes it would sail (all, and those where the agent drives), the verdicts that
+differ from the fixed test, and its floor (every configuration that may stop does so at its first
+look). The configurations a claim rests on sail the full count in every schedule, as in evaluate.
 """
 
 from __future__ import annotations
@@ -215,6 +221,58 @@ def compare_evaluate(data_dir: Path, options: argparse.Namespace) -> None:
     print(f"  chosen depths and depth search: {'identical' if same else 'DIFFERENT'}")
 
 
+SCHEDULES = ((0.25, 1.0), (0.1, 1.0), (0.1, 0.25, 1.0), (0.25, 0.5, 1.0), (0.1, 0.25, 0.5, 1.0), (0.1, 0.2, 0.4, 1.0))
+"""Look schedules (fractions of the starts) that `--look-schedules` replays; the first is evaluate's default."""
+
+
+def look_schedules(data_dir: Path) -> None:
+    """The sequential test replayed under `SCHEDULES` on a full evaluate's outcomes (see the module)."""
+    from types import SimpleNamespace
+
+    import pandas as pd
+
+    from dockxai.evaluation.closed_loop import outcome_of
+    from dockxai.evaluation.depth_choice import Margins
+    from dockxai.evaluation.sequential import SequentialDesign, sequential_verdict
+    from dockxai.stages import evaluate
+
+    data = DataDir(data_dir)
+    outcomes, table = data.outcomes.read(), data.closed_loop.read()
+    full_count = int(table["episodes"].max())
+    if (table["episodes"] < full_count).any():
+        raise SystemExit(f"{data_dir}: some configurations sailed fewer than {full_count} starts; "
+                         "replay needs the outcomes of `dockxai evaluate --full`")
+    chosen = pd.read_parquet(data.evaluation_dir / "chosen_depths.parquet")
+    selected = [SimpleNamespace(name=row.configuration, replaced=row.replaced) for row in table.itertuples()]
+    bound = evaluate.always_full(ModelLibrary(data), selected, chosen) | {"agent"}
+    driven = dict(zip(table["configuration"], table["replaced"] != "all"))
+    agent = outcome_of(outcomes, "agent")
+    fixed_design = SequentialDesign((full_count,))
+    mine = {name: outcome_of(outcomes, name) for name in table["configuration"]}
+    fixed = {name: sequential_verdict(o, agent, fixed_design, Margins()).passes for name, o in mine.items()}
+    print(f"look schedules on {data_dir}: {len(table)} configurations x {full_count} starts "
+          f"({sum(driven.values())} with the agent driving), {len(bound)} bound to the full count "
+          f"({sum(driven[n] for n in bound if n in driven)} with the agent driving); margins +1 pp / -2 pp")
+    print(f"{'looks':24s} {'episodes':>9s} {'agent drives':>13s} {'ratio':>6s} {'differ':>7s} {'floor (agent)':>14s}")
+    whole = full_count * sum(driven.values())
+    for fractions in SCHEDULES:
+        design = SequentialDesign.for_episodes(full_count, fractions)
+        episodes = driving = floor = 0
+        differ = []
+        for name, outcome in mine.items():
+            if name in bound:
+                n, passes = full_count, fixed[name]
+            else:
+                verdict = sequential_verdict(outcome, agent, design, Margins())
+                n, passes = verdict.episodes, verdict.passes
+            episodes += n
+            driving += n * driven[name]
+            floor += (full_count if name in bound else design.looks[0]) * driven[name]
+            differ += [name] if passes != fixed[name] else []
+        print(f"{', '.join(map(str, design.looks)):24s} {episodes:9d} {driving:13d} {whole / driving:6.2f} "
+              f"{len(differ):7d} {floor:14d}" + (f"  ({', '.join(differ)})" if differ else ""))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--data-dir", type=Path, default=DATA, help="data directory (default: the repository's data/)")
@@ -234,7 +292,12 @@ def main() -> None:
     parser.add_argument("--seconds", type=int, default=100)
     parser.add_argument("--evaluate-seconds", type=int, default=1000, help="episode length of --compare-evaluate (s)")
     parser.add_argument("--full", action="store_true", help="also time a real 1000-episode closed loop of --data-dir")
+    parser.add_argument("--look-schedules", action="store_true",
+                        help="replay the sequential test under other looks on --data-dir's full evaluate outcomes")
     options = parser.parse_args()
+    if options.look_schedules:
+        look_schedules(options.data_dir)
+        return
     if options.compare_evaluate:
         compare_evaluate(options.data_dir, options)
         return
