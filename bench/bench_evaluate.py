@@ -229,8 +229,6 @@ def look_schedules(data_dir: Path) -> None:
     """The sequential test replayed under `SCHEDULES` on a full evaluate's outcomes (see the module)."""
     from types import SimpleNamespace
 
-    import pandas as pd
-
     from dockxai.evaluation.closed_loop import outcome_of
     from dockxai.evaluation.depth_choice import Margins
     from dockxai.evaluation.sequential import SequentialDesign, sequential_verdict
@@ -242,7 +240,7 @@ def look_schedules(data_dir: Path) -> None:
     if (table["episodes"] < full_count).any():
         raise SystemExit(f"{data_dir}: some configurations sailed fewer than {full_count} starts; "
                          "replay needs the outcomes of `dockxai evaluate --full`")
-    chosen = pd.read_parquet(data.evaluation_dir / "chosen_depths.parquet")
+    chosen = data.chosen_depths.read()
     selected = [SimpleNamespace(name=row.configuration, replaced=row.replaced) for row in table.itertuples()]
     bound = evaluate.always_full(ModelLibrary(data), selected, chosen) | {"agent"}
     driven = dict(zip(table["configuration"], table["replaced"] != "all"))

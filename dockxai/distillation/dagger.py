@@ -404,8 +404,8 @@ def select_iteration(table: pd.DataFrame) -> int:
 
     A table with `failure_docked` and `failure_collisions` (an adversarial run, `failure_validation`)
     ranks by the validation starts and the failure starts together: most docked (the fewest
-    failures of any kind, as the failure search counts them: a trees set that holds off the berth
-    collides rarely near failures but never docks), then fewest collisions, then as above."""
+    failures of any kind, as the failure search counts them: a set of trees that holds off the
+    berth collides rarely near failures but never docks), then fewest collisions, then as above."""
     time_to_dock = table["mean_time_to_dock"].fillna(math.inf).to_numpy()
     iteration, collisions, docked = (table[name].to_numpy() for name in ("iteration", "collisions", "docked"))
     if {"failure_docked", "failure_collisions"} <= set(table.columns):
@@ -416,8 +416,7 @@ def select_iteration(table: pd.DataFrame) -> int:
     return int(table["iteration"].iloc[np.lexsort(keys)[0]])
 
 
-def failure_validation(environment: Environment, aggregate: pd.DataFrame, last: Policy, config: DaggerConfig,
-                       ) -> Any:
+def failure_validation(environment: Environment, aggregate: pd.DataFrame, last: Policy, config: DaggerConfig) -> Any:
     """The fixed starts near failures on which an adversarial run's iterations are also judged: the
     starts that every iteration's failure search drew (the episodes marked `failure_start`, read back
     through the environment's `starts_of`), and as many drawn by one more search of the last

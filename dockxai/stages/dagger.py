@@ -18,8 +18,9 @@ best member of at most `--length` nodes); its files are named by the length
 It has no warm start (see that module): every iteration searches afresh.
 
 The kept iteration (fewest validation collisions, then most docked, then shortest mean time to
-dock; with `--adversarial`, see below) is written as `models/dagger-<model>/<action>/depth_<d>.json`; every iteration as a row of
-`metrics/dagger_<model>_<d>.parquet`, and the aggregate as `dagger/<model>_<d>_episodes.parquet`.
+dock; with `--adversarial`, see below) is written as `models/dagger-<model>/<action>/depth_<d>.json`;
+every iteration as a row of `metrics/dagger_<model>_<d>.parquet`, and the aggregate as
+`dagger/<model>_<d>_episodes.parquet`.
 
 The trees are fitted with the settings of the fit commands, read from their Configs:
 `--model ort` as `fit-ort` (min_samples_leaf, max_bins, cp tuned on the validation split), with
