@@ -12,6 +12,7 @@ times measured on different days can be compared.
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -84,8 +85,14 @@ def _clock(seconds: float) -> str:
     return f"{minutes}:{rest:02d}"
 
 
-def calibrate(vessels: int = 1000, seconds: int = 60) -> float:
-    """Vessel-steps per second of the shipped agent sailing `vessels` LP4 starts for `seconds` s on one thread."""
+CALIBRATION_REPEATS = 5
+"""Timed rollouts of the calibration, the fastest reported: one lasts a fraction of a second, and a
+single one read 20 % low at the end of a `make all` on an idle machine."""
+
+
+def calibrate(vessels: int = 1000, seconds: int = 60, repeats: int = CALIBRATION_REPEATS) -> float:
+    """Vessel-steps per second of the shipped agent sailing `vessels` LP4 starts for `seconds` s on one
+    thread: the fastest of `repeats` rollouts."""
     import numpy as np
 
     from dockxai.agent.policy import load_policy, use_one_thread
@@ -96,9 +103,12 @@ def calibrate(vessels: int = 1000, seconds: int = 60) -> float:
     use_one_thread()
     eta, nu, target = start_region("LP4").sample(np.random.default_rng(0), vessels)
     rollout(agent.policy.act, eta[:50], nu[:50], target[:50], 5, record=False)  # warm the compiled kernels
-    started = time.perf_counter()
-    rollout(agent.policy.act, eta, nu, target, seconds, record=False)
-    return vessels * seconds / (time.perf_counter() - started)
+    fastest = math.inf
+    for _ in range(repeats):
+        started = time.perf_counter()
+        rollout(agent.policy.act, eta, nu, target, seconds, record=False)
+        fastest = min(fastest, time.perf_counter() - started)
+    return vessels * seconds / fastest
 
 
 def main(arguments: list[str]) -> int:
@@ -115,7 +125,7 @@ def main(arguments: list[str]) -> int:
         return 0
     if arguments == ["calibrate"]:
         print(f"calibration: the shipped agent sails {calibrate():,.0f} vessel-steps/s on one thread "
-              "(1000 LP4 vessels, 60 s)")
+              f"(1000 LP4 vessels, 60 s, fastest of {CALIBRATION_REPEATS})")
         return 0
     print("usage: python -m dockxai.timeline run LOG NAME [RUN] -- COMMAND... | show LOG [RUN] | calibrate",
           file=sys.stderr)
