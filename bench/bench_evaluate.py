@@ -230,7 +230,7 @@ def look_schedules(data_dir: Path) -> None:
     from types import SimpleNamespace
 
     from dockxai.evaluation.closed_loop import outcome_of
-    from dockxai.evaluation.depth_choice import Margins
+    from dockxai.evaluation.depth_choice import Margins, paired_verdict
     from dockxai.evaluation.sequential import SequentialDesign, sequential_verdict
     from dockxai.stages import evaluate
 
@@ -242,12 +242,11 @@ def look_schedules(data_dir: Path) -> None:
                          "replay needs the outcomes of `dockxai evaluate --full`")
     chosen = data.chosen_depths.read()
     selected = [SimpleNamespace(name=row.configuration, replaced=row.replaced) for row in table.itertuples()]
-    bound = evaluate.always_full(ModelLibrary(data), selected, chosen) | {"agent"}
+    bound = evaluate.always_full(ModelLibrary(data), selected, chosen)  # the agent among them
     driven = dict(zip(table["configuration"], table["replaced"] != "all"))
     agent = outcome_of(outcomes, "agent")
-    fixed_design = SequentialDesign((full_count,))
     mine = {name: outcome_of(outcomes, name) for name in table["configuration"]}
-    fixed = {name: sequential_verdict(o, agent, fixed_design, Margins()).passes for name, o in mine.items()}
+    fixed = {name: bool(paired_verdict(o, agent, Margins())["passes"]) for name, o in mine.items()}
     print(f"look schedules on {data_dir}: {len(table)} configurations x {full_count} starts "
           f"({sum(driven.values())} with the agent driving), {len(bound)} bound to the full count "
           f"({sum(driven[n] for n in bound if n in driven)} with the agent driving); margins +1 pp / -2 pp")

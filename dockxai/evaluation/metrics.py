@@ -34,13 +34,14 @@ def independent_difference_interval(successes1: int, trials1: int, successes2: i
                              successes2 / trials2, wilson_interval(successes2, trials2, confidence))
 
 
-def newcombe_interval(p1: float, interval1: tuple[float, float], p2: float, interval2: tuple[float, float],
-                      phi: float = 0.0) -> tuple[float, float, float]:
-    """(p1 - p2, low, high): Newcombe's method 10, the two rates' Wilson intervals combined, with
-    the correlation `phi` of paired outcomes (0 for independent samples)."""
+def newcombe_interval(p1: float | np.ndarray, interval1: tuple, p2: float | np.ndarray, interval2: tuple,
+                      phi: float | np.ndarray = 0.0) -> tuple:
+    """(p1 - p2, low, high): Newcombe's method 10, the two rates' Wilson intervals (low, high)
+    combined, with the correlation `phi` of paired outcomes (0 for independent samples). Floats,
+    or numpy arrays of many tables at once (elementwise)."""
     (l1, u1), (l2, u2) = interval1, interval2
-    delta = math.sqrt(max((p1 - l1) ** 2 - 2 * phi * (p1 - l1) * (u2 - p2) + (u2 - p2) ** 2, 0.0))
-    epsilon = math.sqrt(max((u1 - p1) ** 2 - 2 * phi * (u1 - p1) * (p2 - l2) + (p2 - l2) ** 2, 0.0))
+    delta = np.sqrt(np.maximum((p1 - l1) ** 2 - 2 * phi * (p1 - l1) * (u2 - p2) + (u2 - p2) ** 2, 0.0))
+    epsilon = np.sqrt(np.maximum((u1 - p1) ** 2 - 2 * phi * (u1 - p1) * (p2 - l2) + (p2 - l2) ** 2, 0.0))
     difference = p1 - p2
     return (difference, difference - delta, difference + epsilon)
 

@@ -58,6 +58,7 @@ from scipy.optimize import brentq
 from scipy.stats import norm
 
 from dockxai.evaluation.depth_choice import Margins, Outcome, paired_verdict
+from dockxai.evaluation.metrics import newcombe_interval
 
 
 def obrien_fleming_spending(t: np.ndarray | float, alpha: float) -> np.ndarray:
@@ -295,10 +296,8 @@ def paired_bounds(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,
         cross = a * d - b * c
         cross = np.where(cross > 0, np.maximum(cross - n / 2, 0.0), cross)
         phi = np.where(denominator == 0, 0.0, cross / np.sqrt(np.where(denominator == 0, 1.0, denominator)))
-        delta = np.sqrt(np.maximum((p1 - l1) ** 2 - 2 * phi * (p1 - l1) * (u2 - p2) + (u2 - p2) ** 2, 0.0))
-        epsilon = np.sqrt(np.maximum((u1 - p1) ** 2 - 2 * phi * (u1 - p1) * (p2 - l2) + (p2 - l2) ** 2, 0.0))
-        difference = p1 - p2
-        return difference, np.maximum(-1.0, difference - delta), np.minimum(1.0, difference + epsilon)
+        difference, low, high = newcombe_interval(p1, (l1, u1), p2, (l2, u2), phi)
+        return difference, np.maximum(-1.0, low), np.minimum(1.0, high)
 
 
 PASSES, FAILS, CONTINUES = 1, -1, 0

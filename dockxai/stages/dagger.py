@@ -269,7 +269,7 @@ class Summary:
         import numpy as np
 
         c = self.config
-        near = bool(c.adversarial) and bool(self.table["failure_episodes"].gt(0).any())
+        near = bool(self.table["failure_episodes"].gt(0).any())  # an adversarial run judged near failures
         rows = []
         for row in self.table.itertuples(index=False):
             steps = [row.rollout_seconds, row.label_seconds, row.weight_seconds, row.fit_seconds, row.validation_seconds]
